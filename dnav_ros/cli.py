@@ -1,0 +1,29 @@
+"""The ``dnav`` command line. Each sub-package registers its own subcommands here."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from dnav_ros.perception import cli as perception_cli
+    from dnav_ros.policy import cli as policy_cli
+
+    parser = argparse.ArgumentParser(prog="dnav", description="D-Nav LiDAR navigation tools.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    bench = sub.add_parser("bench", help="speed benchmarks (medians and p99 over many runs)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
+
+    perception_cli.register(sub, bench_sub)
+    policy_cli.register(sub, bench_sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
