@@ -42,7 +42,7 @@ MAV_RESULT_DENIED = 2
 MAV_RESULT_IN_PROGRESS = 5
 MAV_RESULT_NAMES = {
     0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-    5: "IN_PROGRESS", 6: "CANCELLED",
+    5: "IN_PROGRESS", 7: "COMMAND_LONG_ONLY", 8: "COMMAND_INT_ONLY",
 }
 
 # PX4 custom modes (px4_custom_mode.h): main mode and, for AUTO, the sub mode.
