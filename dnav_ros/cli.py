@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from dnav_ros.perception import cli as perception_cli
+    from dnav_ros.eval import cli as eval_cli
     from dnav_ros.policy import cli as policy_cli
 
     parser = argparse.ArgumentParser(prog="dnav", description="D-Nav LiDAR navigation tools.")
@@ -15,7 +15,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="speed benchmarks (medians and p99 over many runs)")
     bench_sub = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
 
-    perception_cli.register(sub, bench_sub)
+    eval_cli.register(sub, bench_sub)
     policy_cli.register(sub, bench_sub)
     return parser
 

@@ -27,7 +27,9 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, *, where: str = "") -> 
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(f"{where or cls.__name__}: unknown key(s) {unknown}; known: {sorted(names)}")
+        raise ConfigError(
+            f"{where or cls.__name__}: unknown key(s) {unknown}; known: {sorted(names)}"
+        )
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         hint = hints[name]

@@ -1,0 +1,1 @@
+"""Evaluation and benchmarks: the timed perception + policy tick, scenario benchmarks, baselines."""

@@ -1,0 +1,102 @@
+"""The onboard 20 Hz tick, timed: scan in -> perception (eqs. 2-8) -> TorchScript action.
+
+Used by ``dnav bench perception`` and ``dnav demo``. It runs the same objects the navigator
+node runs (ScanHistory, observe, LoadedPolicy) on a batch of one.
+"""
+
+from __future__ import annotations
+
+import itertools
+import statistics
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from dnav_ros.eval.scan_sequence import Scan, scan_sequence
+from dnav_ros.perception import PerceptionConfig, ScanHistory, action_to_velocity, observe
+from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
+
+
+@dataclass
+class TickTimes:
+    data_process_ms: list[float] = field(default_factory=list)
+    action_ms: list[float] = field(default_factory=list)
+    total_ms: list[float] = field(default_factory=list)
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q / 100 * (len(ordered) - 1)))]
+
+
+def open_policy(spec: str | None) -> tuple[LoadedPolicy, str]:
+    """The named model, else the shipped base model, else an untrained network of the default
+    architecture (same cost per tick; said so in the output)."""
+    if spec is None:
+        try:
+            return load_policy("builtin:dnav_base"), "builtin:dnav_base"
+        except FileNotFoundError:
+            pcfg, ncfg = PerceptionConfig(), NetworkConfig()
+            torch.manual_seed(0)
+            out = Path(tempfile.mkdtemp(prefix="dnav-untrained-")) / "untrained.pt"
+            export_policy(DNavNetwork(pcfg, ncfg), pcfg, ncfg, out, onnx=False)
+            return load_policy(out), "untrained (no shipped model yet)"
+    return load_policy(spec), spec
+
+
+def run_ticks(
+    policy: LoadedPolicy,
+    scans: Iterator[Scan],
+    ticks: int,
+    goal: torch.Tensor,
+    on_tick: Callable[[int, Scan, torch.Tensor], None] | None = None,
+) -> TickTimes:
+    """Push one scan and compute one action per tick; time each stage with perf_counter."""
+    cfg = policy.perception
+    history = ScanHistory(cfg)
+    times = TickTimes()
+    final = torch.tensor([True])
+    zero = torch.zeros(1, 3)
+    with torch.inference_mode():
+        for i, scan in enumerate(itertools.islice(scans, ticks)):
+            t0 = time.perf_counter()
+            position = scan.position[None]
+            history.push(scan.points_body[None], None, scan.rotation[None], position)
+            obs = observe(cfg, history, position, scan.velocity[None], zero, goal[None], final)
+            t1 = time.perf_counter()
+            action = policy.module(obs.depth, obs.points, obs.point_mask, obs.state)
+            t2 = time.perf_counter()
+            times.data_process_ms.append((t1 - t0) * 1e3)
+            times.action_ms.append((t2 - t1) * 1e3)
+            times.total_ms.append((t2 - t0) * 1e3)
+            if on_tick is not None:
+                on_tick(i, scan, action_to_velocity(action, obs.psi0, cfg.max_speed)[0])
+    return times
+
+
+def summarise(times: TickTimes, warmup: int) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for name in ("data_process_ms", "action_ms", "total_ms"):
+        values = getattr(times, name)[warmup:]
+        out[f"{name}_median"] = round(statistics.median(values), 4)
+        out[f"{name}_p99"] = round(percentile(values, 99), 4)
+    return out
+
+
+def bench_perception(points: int, ticks: int, warmup: int, model: str | None, seed: int) -> dict:
+    policy, label = open_policy(model)
+    goal = torch.tensor([30.0, 0.0, 1.5])
+    times = run_ticks(policy, scan_sequence(points=points, seed=seed), ticks + warmup, goal)
+    return {
+        "benchmark": "perception",
+        "points": points,
+        "frames": policy.perception.history,
+        "ticks": ticks,
+        "threads": torch.get_num_threads(),
+        "model": label,
+        **summarise(times, warmup),
+    }

@@ -1,0 +1,24 @@
+"""Dual-resolution spatio-temporal perception (Sec. III.C-E): pure torch, no ROS.
+
+One implementation, batched over environments: training runs it on B simulated envs, the
+navigator on a batch of one.
+"""
+
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.perception.frames import euler_to_matrix, quaternion_to_matrix, rotate_z
+from dnav_ros.perception.history import ScanHistory
+from dnav_ros.perception.observation import Observation, action_to_velocity, observe
+from dnav_ros.perception.waygoal import advance_target, way_goal_state
+
+__all__ = [
+    "Observation",
+    "PerceptionConfig",
+    "ScanHistory",
+    "action_to_velocity",
+    "advance_target",
+    "euler_to_matrix",
+    "observe",
+    "quaternion_to_matrix",
+    "rotate_z",
+    "way_goal_state",
+]

@@ -1,0 +1,145 @@
+"""The scan history of eq. 3: the last T scans and the pose each was taken at.
+
+Each scan is stored once, on arrival, *levelled*: rotated by the full body->world attitude so its
+axes are the world's, its origin the UAV position at capture time (eq. 2 without the final yaw
+R_z(-psi_0)). Re-expressing scan t-k in the current goal-aligned frame (eq. 3) is then the
+translation p_{t-k} - p_t and one yaw rotation by -psi_0, done per tick in
+:mod:`dnav_ros.perception.projection`. Because the yaw is applied last and exactly, eq. 3's
+R_delta-psi heading residual is accounted for by construction.
+
+Storage is a per-environment ring buffer (a push copies one scan, never the older ones), laid
+out coordinate-major [B, T, 3, N] so that the per-tick maths runs on contiguous rows. Points
+are stored truncated to ``r_s + history_margin``: one farther than that from where it was seen
+cannot come within r_s unless the UAV moved more than the margin over the history window.
+Dropped and padding points hold a far-away sentinel position instead of a validity mask, so
+the range test of the projection removes them with no extra per-point work.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from dnav_ros.perception.config import PerceptionConfig
+
+FAR = 1.0e6  # metres: sentinel coordinate of a dropped or padding point
+
+
+class ScanHistory:
+    """Ring buffer of levelled scans, batched over B environments.
+
+    ``points`` [B, T, 3, N], ``positions`` [B, T, 3]; ``head`` [B] is the slot of the newest
+    scan. With ``max_points=None`` the point capacity follows the scans (the onboard case:
+    clouds of varying size, a batch of one, compacted to the points that can matter).
+    """
+
+    def __init__(
+        self,
+        cfg: PerceptionConfig,
+        batch_size: int = 1,
+        max_points: int | None = None,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.cfg = cfg
+        self.batch_size = batch_size
+        self.device = torch.device(device)
+        self.compact = max_points is None
+        t = cfg.history
+        self.points = torch.full((batch_size, t, 3, max_points or 0), FAR, device=self.device)
+        self.counts = torch.zeros(batch_size, t, dtype=torch.long, device=self.device)
+        self.positions = torch.zeros(batch_size, t, 3, device=self.device)
+        self.head = torch.zeros(batch_size, dtype=torch.long, device=self.device)
+        self.filled = torch.zeros(batch_size, dtype=torch.bool, device=self.device)
+        self._keep_radius2 = (cfg.sensing_radius + cfg.history_margin) ** 2
+        self._frames = torch.arange(t, device=self.device)
+
+    @property
+    def capacity(self) -> int:
+        return self.points.shape[3]
+
+    def order(self) -> Tensor:
+        """Slot of frame k for k = 0 (current), 1, ..., T-1: [B, T]."""
+        return (self.head[:, None] - self._frames[None, :]) % self.cfg.history
+
+    def reset(self, envs: Tensor) -> None:
+        """Forget the history of the envs in bool mask ``envs`` [B]; their next push fills it."""
+        self.filled &= ~envs
+
+    def push(
+        self,
+        points_body: Tensor,
+        valid: Tensor | None,
+        rotation: Tensor,
+        position: Tensor,
+        scanned: Tensor | None = None,
+        reset: Tensor | None = None,
+    ) -> None:
+        """Store one new scan per env (eq. 3's PC_t with its pose p_t).
+
+        points_body [B,N,3] in the body frame, valid [B,N] (None: all), rotation [B,3,3]
+        body->world, position [B,3]. ``scanned`` [B] picks the envs that got a scan this tick
+        (the others keep their history); ``reset`` [B] marks envs whose history is replaced by
+        copies of this scan (a new episode starts with zero temporal difference, not with the
+        last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
+        """
+        levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
+        levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
+        keep = levelled.square().sum(1) <= self._keep_radius2  # [B,N]
+        if valid is not None:
+            keep &= valid
+        if self.compact and self.batch_size == 1:
+            # index_select along the last dim of a 2-D tensor: ~20x faster than on the 3-D view.
+            levelled = levelled[0].index_select(1, keep[0].nonzero().squeeze(1))[None]
+            keep = None
+        else:
+            levelled = levelled.masked_fill_(~keep[:, None, :], FAR)
+        n = levelled.shape[2]
+
+        take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
+        if scanned is not None:
+            take &= scanned
+        fill = take & (~self.filled if reset is None else (reset | ~self.filled))
+        advance = take & ~fill
+        self.head = torch.where(advance, (self.head + 1) % self.cfg.history, self.head)
+        if self.compact:
+            self._fit(n, take, fill)
+        if keep is None:
+            count = torch.full((self.batch_size,), n, device=self.device)
+        else:
+            count = keep.sum(1)
+
+        # The newest scan into the head slot of every env that took one, ...
+        env = take.nonzero().squeeze(1)
+        slot = self.head[env]
+        self.points[env, slot, :, :n] = levelled[env]
+        self.points[env, slot, :, n:] = FAR
+        self.counts[env, slot] = count[env]
+        self.positions[env, slot] = position[env]
+        # ... and into every slot of the envs starting afresh.
+        if bool(fill.any()):
+            self.points[fill, :, :, :n] = levelled[fill][:, None]
+            self.points[fill, :, :, n:] = FAR
+            self.counts[fill] = count[fill][:, None]
+            self.positions[fill] = position[fill][:, None]
+        self.filled |= take
+
+    def _fit(self, n: int, take: Tensor, fill: Tensor) -> None:
+        """Size the buffer to the largest scan that will be in the window after this push.
+
+        Grown or shrunk as clouds change, so one huge cloud slows perception only while it is
+        part of the history.
+        """
+        kept = self.counts.clone()
+        envs = torch.arange(self.batch_size, device=self.device)
+        kept[envs[take], self.head[take]] = 0  # the slot being overwritten
+        kept[fill] = 0
+        needed = max(n, int(kept.max()))
+        # Shrink only past 20 % slack: reallocating on every scan would cost more than it saves.
+        if needed <= self.capacity and needed * 5 >= self.capacity * 4:
+            return
+        shared = min(needed, self.capacity)
+        points = torch.full(
+            (self.batch_size, self.cfg.history, 3, needed), FAR, device=self.device
+        )
+        points[..., :shared] = self.points[..., :shared]
+        self.points = points

@@ -1,0 +1,81 @@
+"""One perception tick: scan history + pose + target -> the policy's input tensors (Fig. 2)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from torch import Tensor
+
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.perception.frames import reference_yaw, rotate_z
+from dnav_ros.perception.history import ScanHistory
+from dnav_ros.perception.projection import project
+from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
+from dnav_ros.perception.waygoal import way_goal_state
+
+
+class Observation(NamedTuple):
+    """Policy inputs plus what the debug views and rewards need.
+
+    depth [B,T,H,W] metres, frame 0 the current one (global branch; R_s and R_c of eqs. 10-11
+    use depth[:, 0]); points [B,K,T,S,3] goal-aligned metres and point_mask [B,K,T,S] (local
+    branch); state [B,13] (eq. 8); psi0 [B]; top_bins [B,K]; bin_saliency [B,H/dv,W/du].
+    """
+
+    depth: Tensor
+    points: Tensor
+    point_mask: Tensor
+    state: Tensor
+    psi0: Tensor
+    top_bins: Tensor
+    bin_saliency: Tensor
+
+
+def observe(
+    cfg: PerceptionConfig,
+    history: ScanHistory,
+    position: Tensor,
+    velocity: Tensor,
+    acceleration: Tensor,
+    target: Tensor,
+    target_is_final: Tensor,
+) -> Observation:
+    """Eqs. 2-8 for one control tick, batched over B environments (B = 1 onboard).
+
+    Frames are processed in ring-buffer order; only the small per-frame results (grids and
+    sampled points) are put in time order, so no stored point is copied per tick.
+    """
+    psi0 = reference_yaw(position, target)
+    offsets = history.positions - position[:, None, :]
+    proj = project(cfg, history.points, offsets, psi0)
+
+    order = history.order()  # [B,T]: slot of frame k
+    b, t = order.shape
+    h, w = proj.depth.shape[2:]
+    depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
+    bins = bin_saliency(cfg, cell_saliency(depth))
+    selected = top_bins(cfg, bins)
+    samples = sample_bins(cfg, proj.xyz, proj.range2, proj.cell, selected)
+    k, s = cfg.top_k, cfg.n_sample
+    idx = order[:, :, None, None]
+    sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))
+    mask = samples.mask.gather(1, idx.expand(b, t, k, s))
+    # [B,T,K,S,3] -> [B,K,T,S,3], rotated into the goal-aligned frame (eq. 2's R_z(-psi_0)).
+    sampled = rotate_z(sampled.transpose(1, 2).reshape(b, k * t * s, 3), -psi0)
+    state = way_goal_state(
+        position, velocity, acceleration, target, target_is_final, psi0, cfg.max_speed
+    )
+    return Observation(
+        depth, sampled.reshape(b, k, t, s, 3), mask.transpose(1, 2), state, psi0, selected, bins
+    )
+
+
+def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:
+    """Normalised action [B,3] in [-1,1] (goal-aligned frame) -> world ENU velocity [B,3].
+
+    Scaled by v_max (Sec. III.F), with the norm clamped to v_max too: three axes at full scale
+    would otherwise ask for sqrt(3) v_max.
+    """
+    v = rotate_z(action.clamp(-1.0, 1.0) * max_speed, psi0)
+    speed = v.norm(dim=-1, keepdim=True)
+    return v * (max_speed / speed.clamp_min(max_speed))

@@ -1,0 +1,95 @@
+"""Saliency-driven refinement for the local branch (Sec. III.D, eqs. 6-7).
+
+Temporal saliency per cell, max-aggregation into bins, Top-K bins, and centroid-nearest sampling
+of raw points from each selected bin in each history frame, retrieved by the bin index assigned
+during projection (no clustering).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.perception.projection import bin_lookup
+
+
+def cell_saliency(depth: Tensor) -> Tensor:
+    """Eq. 6 generalised to T frames: S = sum_k |D_{t-k} - D_{t-k-1}|, [B,T,H,W] -> [B,H,W].
+
+    depth is ordered current first. For T = 3 this is exactly the paper's two-term sum; with a
+    single frame there is no temporal difference and S = 0 everywhere.
+    """
+    if depth.shape[1] < 2:
+        return torch.zeros_like(depth[:, 0])
+    return (depth[:, :-1] - depth[:, 1:]).abs().sum(1)
+
+
+def bin_saliency(cfg: PerceptionConfig, saliency: Tensor) -> Tensor:
+    """Eq. 7: S_{m,n} = max over the cells of bin B_{m,n}; [B,H,W] -> [B, H/dv, W/du]."""
+    return F.max_pool2d(
+        saliency[:, None], kernel_size=(cfg.bin_elevation_cells, cfg.bin_azimuth_cells)
+    )[:, 0]
+
+
+def top_bins(cfg: PerceptionConfig, bins: Tensor) -> Tensor:
+    """Indices [B,K] (n * n_bins_azimuth + m) of the K most salient bins, highest first.
+
+    Ties (a static scene has S = 0 everywhere) go to the lowest index, on every backend.
+    """
+    flat = bins.reshape(bins.shape[0], -1)
+    rank = torch.arange(flat.shape[1], device=flat.device, dtype=flat.dtype)
+    return torch.topk(flat - rank * 1e-6, cfg.top_k, dim=1).indices
+
+
+class BinSamples(NamedTuple):
+    """Sampled points [B,T,K,S,3] (slot order, shifted-levelled axes) and validity [B,T,K,S]."""
+
+    points: Tensor
+    mask: Tensor
+
+
+_PENALTY = 1.0e12  # m^2 added to the distance of a point outside the bin being sampled
+
+
+def sample_bins(
+    cfg: PerceptionConfig, xyz: Tensor, range2: Tensor, cell: Tensor, selected: Tensor
+) -> BinSamples:
+    """Centroid-nearest sampling (Sec. III.D): per selected bin and frame, the N_sample points
+    nearest the centroid c_B of that bin's points in that frame; zero-padded, with a mask, when
+    the bin holds fewer.
+
+    xyz [B,T,3,N], range2 = |xyz|^2 [B,T,N], cell [B,T,N] the projection's extended cell,
+    selected [B,K]. A per-env cell -> rank table (built on the small grid) gives every point its
+    bin's rank among the selected in one gather; membership is a float weight and distances use
+    |x|^2 - 2 x.c + |c|^2, so the per-bin work is two batched matmuls and one top-k.
+    """
+    b, t, _, n = xyz.shape
+    k, s = cfg.top_k, cfg.n_sample
+    # Rank of each bin among the selected ones (K for the rest), looked up per point.
+    rank = torch.full((b, cfg.n_bins + 1), k, dtype=xyz.dtype, device=xyz.device)
+    rank.scatter_(1, selected, torch.arange(k, dtype=xyz.dtype, device=xyz.device).expand(b, k))
+    lut = bin_lookup(cfg, xyz.device).expand(b, -1)
+    cell_rank = rank.gather(1, lut)  # [B, extended cells]
+    point_rank = cell_rank.gather(1, cell.reshape(b, t * n)).reshape(b * t, 1, n)
+    slots = torch.arange(k, dtype=xyz.dtype, device=xyz.device).reshape(1, k, 1)
+    outside = (point_rank - slots).abs_().clamp_(max=1.0)  # [BT,K,N]: 0 member, 1 not
+    weight = 1.0 - outside
+    flat_xyz = xyz.reshape(b * t, 3, n)
+    count = weight.sum(-1, keepdim=True)  # [BT,K,1]
+    centroid = torch.bmm(weight, flat_xyz.transpose(1, 2)) / count.clamp_min(1.0)  # [BT,K,3]
+    dist2 = torch.baddbmm(range2.reshape(b * t, 1, n), centroid, flat_xyz, alpha=-2.0)
+    dist2.add_(centroid.square().sum(-1, keepdim=True)).add_(outside.mul_(_PENALTY))
+    if n < s:  # fewer stored points than samples: pad so that topk is defined
+        dist2 = F.pad(dist2, (0, s - n), value=_PENALTY)
+        flat_xyz = F.pad(flat_xyz, (0, s - n))
+    nearest = torch.topk(dist2, s, dim=-1, largest=False, sorted=True)
+    # The j-th nearest is a member iff the bin holds more than j points.
+    mask = torch.arange(s, device=xyz.device) < count
+    idx = nearest.indices.reshape(b * t, 1, k * s).expand(-1, 3, -1)
+    picked = flat_xyz.gather(2, idx).reshape(b * t, 3, k, s).permute(0, 2, 3, 1)
+    picked = picked * mask[..., None]
+    return BinSamples(picked.reshape(b, t, k, s, 3), mask.reshape(b, t, k, s))

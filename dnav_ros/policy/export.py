@@ -1,0 +1,211 @@
+"""Ship a policy: TorchScript (+ ONNX) with a sidecar that pins every parameter it was built with.
+
+The loader refuses a model whose sidecar disagrees with the running perception configuration
+and names each mismatched parameter: a LiDAR grid changed in a YAML file must not turn into a
+silent shape mismatch (the most common failure reported by NavRL users).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from dnav_ros.config import from_dict, to_dict
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.perception.observation import Observation
+from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.network import DeterministicActor, DNavNetwork
+
+SIDECAR_FORMAT = "dnav-policy/1"
+CHECKPOINT_FORMAT = "dnav-checkpoint/1"
+INPUT_NAMES = ("depth", "points", "point_mask", "state")
+BUILTIN_PREFIX = "builtin:"
+
+
+class ModelMismatchError(ValueError):
+    """A model's sidecar disagrees with the configuration it is asked to run under."""
+
+
+def sidecar_path(model_path: str | Path) -> Path:
+    return Path(model_path).with_suffix(".json")
+
+
+def example_inputs(pcfg: PerceptionConfig, batch: int = 1) -> tuple[Tensor, ...]:
+    """Inputs with the exact shapes an :class:`Observation` of ``pcfg`` has."""
+    t, k, s = pcfg.history, pcfg.top_k, pcfg.n_sample
+    gen = torch.Generator().manual_seed(0)
+    return (
+        torch.rand(batch, t, pcfg.n_elevation, pcfg.n_azimuth, generator=gen)
+        * pcfg.sensing_radius,
+        torch.randn(batch, k, t, s, 3, generator=gen),
+        torch.rand(batch, k, t, s, generator=gen) > 0.3,
+        torch.randn(batch, pcfg.state_dim, generator=gen),
+    )
+
+
+def save_checkpoint(
+    path: str | Path,
+    network: DNavNetwork,
+    pcfg: PerceptionConfig,
+    ncfg: NetworkConfig,
+    extra: dict[str, Any] | None = None,
+) -> None:
+    """Weights plus the two configurations: everything needed to rebuild and export."""
+    torch.save(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "perception": to_dict(pcfg),
+            "network": to_dict(ncfg),
+            "model": network.state_dict(),
+            "extra": extra or {},
+        },
+        path,
+    )
+
+
+def load_checkpoint(path: str | Path) -> tuple[DNavNetwork, PerceptionConfig, NetworkConfig, dict]:
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if data.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    pcfg = from_dict(PerceptionConfig, data["perception"], where=f"{path}:perception")
+    ncfg = from_dict(NetworkConfig, data["network"], where=f"{path}:network")
+    network = DNavNetwork(pcfg, ncfg)
+    network.load_state_dict(data["model"])
+    return network, pcfg, ncfg, data.get("extra", {})
+
+
+def export_policy(
+    network: DNavNetwork,
+    pcfg: PerceptionConfig,
+    ncfg: NetworkConfig,
+    path: str | Path,
+    *,
+    onnx: bool = True,
+    metadata: dict[str, Any] | None = None,
+) -> dict[str, Path]:
+    """Write ``path`` (TorchScript, deterministic action), its ``.json`` sidecar and ``.onnx``.
+
+    The TorchScript module is scripted (not traced), so the ablation branches and any batch
+    size work; inputs are the perception tensors in :data:`INPUT_NAMES` order.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    actor = DeterministicActor(network).eval()
+    scripted = torch.jit.script(actor)
+    scripted.save(str(path))
+    written = {"torchscript": path}
+    sidecar = {
+        "format": SIDECAR_FORMAT,
+        "perception": to_dict(pcfg),
+        "network": to_dict(ncfg),
+        "inputs": {
+            name: list(x.shape[1:]) for name, x in zip(INPUT_NAMES, example_inputs(pcfg), strict=True)
+        },
+        "output": "action: [B,3] in [-1,1], goal-aligned velocity / max_speed",
+        "torch_version": torch.__version__,
+        "metadata": metadata or {},
+    }
+    if onnx:
+        onnx_path = path.with_suffix(".onnx")
+        with warnings.catch_warnings():
+            # The TorchScript-based exporter is deprecated in favour of torch.export, which needs
+            # onnxscript; this one has no extra dependency and handles this network fully.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(
+                actor,
+                example_inputs(pcfg, batch=2),
+                str(onnx_path),
+                input_names=list(INPUT_NAMES),
+                output_names=["action"],
+                dynamic_axes={n: {0: "batch"} for n in (*INPUT_NAMES, "action")},
+                opset_version=17,
+                dynamo=False,
+            )
+        sidecar["onnx"] = onnx_path.name
+        written["onnx"] = onnx_path
+    sidecar_file = sidecar_path(path)
+    sidecar_file.write_text(json.dumps(sidecar, indent=2) + "\n")
+    written["sidecar"] = sidecar_file
+    return written
+
+
+def resolve_model(spec: str | Path) -> Path:
+    """A path, or ``builtin:NAME`` for a model shipped in ``dnav_ros/models/NAME.pt``."""
+    spec = str(spec)
+    if spec.startswith(BUILTIN_PREFIX):
+        name = spec[len(BUILTIN_PREFIX) :]
+        path = Path(str(resources.files("dnav_ros") / "models" / f"{name}.pt"))
+        if not path.exists():
+            shipped = sorted(p.stem for p in path.parent.glob("*.pt"))
+            raise FileNotFoundError(f"no built-in model {name!r}; shipped: {shipped}")
+        return path
+    path = Path(spec).expanduser()
+    if not path.exists():
+        raise FileNotFoundError(f"model file not found: {path}")
+    return path
+
+
+def config_mismatches(expected: PerceptionConfig, found: PerceptionConfig) -> list[str]:
+    """Human-readable list of the perception parameters that differ."""
+    want, have = to_dict(expected), to_dict(found)
+    return [
+        f"{key}: running configuration has {want[key]!r}, model was built with {have[key]!r}"
+        for key in want
+        if want[key] != have[key]
+    ]
+
+
+@dataclass
+class LoadedPolicy:
+    """A shipped model and the configuration it must run under."""
+
+    module: torch.jit.ScriptModule
+    perception: PerceptionConfig
+    network: NetworkConfig
+    sidecar: dict[str, Any]
+    path: Path
+
+    def act(self, obs: Observation) -> Tensor:
+        """Deterministic normalised action [B,3] for an observation."""
+        with torch.inference_mode():
+            return self.module(obs.depth, obs.points, obs.point_mask, obs.state)
+
+
+def load_policy(
+    spec: str | Path, expected: PerceptionConfig | None = None, *, freeze: bool = True
+) -> LoadedPolicy:
+    """Load a TorchScript policy and check its sidecar against ``expected`` (if given).
+
+    Raises :class:`ModelMismatchError` naming every differing parameter, and a clear error when
+    the sidecar is missing or of another format.
+    """
+    path = resolve_model(spec)
+    side = sidecar_path(path)
+    if not side.exists():
+        raise ModelMismatchError(f"{path}: sidecar {side.name} is missing; re-export the model")
+    sidecar = json.loads(side.read_text())
+    if sidecar.get("format") != SIDECAR_FORMAT:
+        raise ModelMismatchError(
+            f"{side}: sidecar format {sidecar.get('format')!r}, expected {SIDECAR_FORMAT!r}"
+        )
+    pcfg = from_dict(PerceptionConfig, sidecar["perception"], where=f"{side}:perception")
+    ncfg = from_dict(NetworkConfig, sidecar["network"], where=f"{side}:network")
+    if expected is not None:
+        problems = config_mismatches(expected, pcfg)
+        if problems:
+            raise ModelMismatchError(
+                f"model {path} does not match the perception configuration:\n  "
+                + "\n  ".join(problems)
+            )
+    module = torch.jit.load(str(path), map_location="cpu").eval()
+    if freeze:
+        # Constant-folds weights into the graph: fewer ops per call on the 20 Hz path.
+        module = torch.jit.freeze(module)
+    return LoadedPolicy(module, pcfg, ncfg, sidecar, path)
