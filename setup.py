@@ -37,6 +37,7 @@ setup(
     entry_points={
         "console_scripts": [
             "dnav = dnav_ros.cli:main",
+            "mavlink_bridge = dnav_ros.nodes.mavlink_bridge:main",
         ],
     },
 )

@@ -1,0 +1,104 @@
+"""ROS 2 node ``mavlink_bridge``: the navigator's ``cmd_vel`` to PX4 over MAVLink, safely.
+
+A thin shell over the ROS-free core in ``dnav_ros.mavlink``: it turns ROS messages into
+``VelocityCommand`` / ``OdomSample`` for ``MavlinkLink`` (which owns the link thread and the
+safety state machine), declares every ``BridgeConfig`` field as a read-only parameter, publishes
+``~/state`` and serves ``~/engage``. See docs/mavlink_bridge.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from typing import Any
+
+import rclpy
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from dnav_ros.config import from_dict
+from dnav_ros.mavlink.config import BridgeConfig, field_doc
+from dnav_ros.mavlink.frames import VelocityCommand, yaw_from_quaternion
+from dnav_ros.mavlink.link import MavlinkLink
+from dnav_ros.mavlink.watchdog import OdomSample
+
+STATE_PERIOD_S = 0.2
+
+
+class MavlinkBridgeNode(Node):
+    """Subscribes ``cmd_vel`` (TwistStamped) and ``odom``; publishes ``~/state``; ``~/engage``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("mavlink_bridge", **kwargs)
+        self.cfg = self._declare_config()
+        self.link = MavlinkLink(self.cfg, on_event=lambda text: self.get_logger().info(text))
+        self.link.start()
+        self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd_vel, 10)
+        self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
+        # std_msgs/String carrying JSON rather than diagnostic_msgs/DiagnosticArray: the state is
+        # typed data (numbers, booleans, lists) that tools and tests parse directly, and
+        # DiagnosticArray would flatten every value to a string key/value pair.
+        self._state_pub = self.create_publisher(String, "~/state", 10)
+        self.create_service(Trigger, "~/engage", self._on_engage)
+        self.create_timer(STATE_PERIOD_S, self._publish_state)
+        self.get_logger().info(f"mavlink_bridge on {self.cfg.connection}: {self.cfg}")
+
+    def _declare_config(self) -> BridgeConfig:
+        """Every BridgeConfig field becomes a read-only parameter; the dataclass validates."""
+        defaults = BridgeConfig()
+        values = {}
+        for f in dataclasses.fields(BridgeConfig):
+            default = getattr(defaults, f.name)
+            if isinstance(default, tuple):
+                default = [float(v) for v in default]
+            descriptor = ParameterDescriptor(description=field_doc(f.name), read_only=True)
+            values[f.name] = self.declare_parameter(f.name, default, descriptor).value
+        return from_dict(BridgeConfig, values, where=self.get_name())
+
+    def _on_cmd_vel(self, msg: TwistStamped) -> None:
+        t = msg.twist
+        body = msg.header.frame_id == self.cfg.body_frame_id
+        self.link.submit_command(VelocityCommand(t.linear.x, t.linear.y, t.linear.z,
+                                                 t.angular.z, body=body))
+
+    def _on_odom(self, msg: Odometry) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        yaw = yaw_from_quaternion(q.x, q.y, q.z, q.w)
+        self.link.submit_odometry(OdomSample(p.x, p.y, p.z, yaw))
+
+    def _on_engage(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.link.engage()
+        return response
+
+    def _publish_state(self) -> None:
+        self._state_pub.publish(String(data=json.dumps(self.link.state())))
+
+    def destroy_node(self) -> None:
+        self.link.stop()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Console entry point ``mavlink_bridge`` (also ``ros2 run dnav_ros mavlink_bridge``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MavlinkBridgeNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass  # Ctrl-C or ros2 launch shutting us down: a normal exit
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
