@@ -108,6 +108,30 @@ def engaged(link: MavlinkLink) -> bool:
     return link.state()["bridge"] == "engaged"
 
 
+def test_serial_device_errors_surface_at_start() -> None:
+    """A bad device (or pyserial missing) fails loudly at start, not silently in the thread."""
+    link = MavlinkLink(BridgeConfig(connection="/dev/ttyDNAV_DOES_NOT_EXIST"))
+    with pytest.raises((RuntimeError, OSError)):
+        link.start()
+
+
+def test_link_thread_survives_an_io_error() -> None:
+    with bridge() as (link, px4, _, _):
+        wait_until(lambda: len(px4.setpoints) >= 5, 3.0, "stream")
+        conn = link._conn
+
+        def broken() -> None:
+            conn.recv_msg = original  # fail once, as an unplugged device would
+            raise OSError(5, "Input/output error")
+
+        original, conn.recv_msg = conn.recv_msg, broken
+        wait_until(lambda: link.state()["link_errors"] == 1, 2.0, "the error reported")
+        assert "Input/output error" in link.state()["link_error"]
+        sent = link.state()["setpoints_sent"]
+        wait_until(lambda: link.state()["setpoints_sent"] > sent + 10, 3.0, "streaming again")
+        assert link._conn is not conn  # reopened
+
+
 def test_the_fake_encodes_the_px4_rules() -> None:
     """Check the model itself with a bare pymavlink client before trusting it."""
     client = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=191)
@@ -285,8 +309,13 @@ def test_pilot_takeover_is_never_overridden() -> None:
 
 
 def test_wire_format_against_mavsdk_server() -> None:
-    pytest.importorskip("mavsdk", reason="mavsdk wheel not installed (optional wire check)")
-    pytest.skip("mavsdk is installed but the MAVSDK autopilot-server check is not written")
+    """Optional second opinion on the wire format from MAVSDK acting as an autopilot server.
+
+    Not implemented: the wheel is not installed where this suite was written, and a check
+    nobody could run once would only look like coverage. It skips either way, saying which.
+    """
+    pytest.importorskip("mavsdk", reason="mavsdk wheel not installed: optional wire check skipped")
+    pytest.skip("mavsdk is installed, but the MAVSDK autopilot-server check is not implemented")
 
 
 def test_ros_node_end_to_end() -> None:

@@ -44,7 +44,7 @@ class BridgeConfig:
         3.0, "m/s, limit on the norm of the horizontal velocity (direction is kept)")
     max_climb_speed: float = _field(1.0, "m/s, limit on upward velocity")
     max_descent_speed: float = _field(0.5, "m/s, limit on downward velocity")
-    max_yaw_rate: float = _field(1.0, "rad/s, limit on |yaw rate|")
+    max_yaw_rate: float = _field(1.0, "rad/s, limit on the magnitude of the yaw rate")
     cmd_timeout: float = _field(
         0.25, "s, longest a navigator command stays in effect: a command is streamed only while it "
         "will still be younger than this when the next setpoint replaces it, else zero velocity")
