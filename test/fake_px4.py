@@ -35,7 +35,7 @@ ACCEPTED_FRAMES = (frames.MAV_FRAME_LOCAL_NED, frames.MAV_FRAME_BODY_NED)
 
 
 @dataclass(frozen=True)
-class Setpoint:
+class ReceivedSetpoint:
     t: float  # time.monotonic() at reception
     source: tuple[int, int]
     frame: int
@@ -93,7 +93,7 @@ class FakePx4:
         self.lock = threading.Lock()
         self.armed = armed
         self.mode = mode
-        self.setpoints: list[Setpoint] = []
+        self.setpoints: list[ReceivedSetpoint] = []
         self.dropped: list[tuple[float, str]] = []
         self.commands: list[Command] = []
         self.companion_heartbeats: list[Heartbeat] = []
@@ -110,7 +110,8 @@ class FakePx4:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
         self.conn.close()
 
     def pilot_set_mode(self, mode: frames.Px4Mode) -> None:
@@ -179,7 +180,7 @@ class FakePx4:
                 if self._stream_since is None or now - self._last_setpoint > self.loss_timeout:
                     self._stream_since = now
                 self._last_setpoint = now
-                self.setpoints.append(Setpoint(
+                self.setpoints.append(ReceivedSetpoint(
                     now, source, msg.coordinate_frame, msg.type_mask, msg.vx, msg.vy, msg.vz,
                     msg.yaw_rate, _is_mavlink2(msg)))
         elif kind == "COMMAND_LONG":

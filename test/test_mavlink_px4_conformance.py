@@ -215,6 +215,27 @@ def test_stream_identity_and_conversion() -> None:
     assert state["link"] == "ok" and state["bridge"] == "standby"
 
 
+def test_only_the_px4_flight_controller_is_adopted() -> None:
+    """A gimbal (PX4 autopilot field, component 154) and a ground station speak first."""
+    link = MavlinkLink(BridgeConfig(connection="udpin:127.0.0.1:0"))
+    link.start()
+    px4 = FakePx4(link.local_address)
+    try:
+        px4.conn.mav.srcComponent = 154
+        px4.conn.mav.heartbeat_send(26, frames.MAV_AUTOPILOT_PX4, 0, 0, 4)  # MAV_TYPE_GIMBAL
+        px4.conn.mav.srcComponent = 190
+        px4.conn.mav.heartbeat_send(6, frames.MAV_AUTOPILOT_INVALID, 0, 0, 4)  # MAV_TYPE_GCS
+        wait_until(lambda: link.state()["ignored_heartbeats"] == 2, 2.0, "both ignored")
+        assert link.state()["link"] == "waiting"
+        px4.conn.mav.srcComponent = 1
+        px4.start()
+        wait_until(lambda: len(px4.setpoints) >= 5, 3.0, "stream to the autopilot")
+        assert not px4.dropped and link.state()["vehicle_system_id"] == 1
+    finally:
+        px4.stop()
+        link.stop()
+
+
 def test_offboard_only_after_stream_and_arming_by_pilot_no_arm_sent() -> None:
     with bridge(fake={"armed": False}, request_offboard=True) as (link, px4, _, _):
         wait_until(lambda: len(px4.setpoints) >= 40, 5.0, "2 s of stream")

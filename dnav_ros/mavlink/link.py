@@ -41,8 +41,6 @@ from dnav_ros.mavlink.watchdog import Action, OdomSample, Watchdog
 
 MAV_STATE_ACTIVE = 4
 REOPEN_DELAY_S = 1.0
-# Heartbeats from these vehicle types are other companions or ground stations, not the vehicle.
-NOT_A_VEHICLE = (6, frames.MAV_TYPE_ONBOARD_CONTROLLER)  # MAV_TYPE_GCS, ONBOARD_CONTROLLER
 
 
 def _command_for(action: Action) -> tuple[int, tuple[float, ...]]:
@@ -286,8 +284,10 @@ class MavlinkLink:
                 self._on_ack(msg.result)
 
     def _on_heartbeat(self, msg: Any) -> None:
+        # Only PX4's flight controller counts: ground stations and companions say autopilot
+        # INVALID, and PX4's own camera or gimbal components have other component ids.
         source = (msg.get_srcSystem(), msg.get_srcComponent())
-        if msg.autopilot != frames.MAV_AUTOPILOT_PX4 or msg.type in NOT_A_VEHICLE:
+        if msg.autopilot != frames.MAV_AUTOPILOT_PX4 or source[1] != frames.MAV_COMP_ID_AUTOPILOT1:
             self.stats["ignored_heartbeats"] += 1
             return
         if self._target is None:
