@@ -33,7 +33,6 @@ setup(
     maintainer_email="dnav@example.com",
     description="D-Nav LiDAR navigation policy for UAVs, ROS 2 Jazzy.",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "dnav = dnav_ros.cli:main",

@@ -36,9 +36,14 @@ def from_dict(cls: type[T], data: dict[str, Any] | None, *, where: str = "") -> 
         if dataclasses.is_dataclass(hint) and isinstance(value, dict):
             value = from_dict(hint, value, where=f"{where or cls.__name__}.{name}")
         elif typing.get_origin(hint) is tuple and isinstance(value, list):
-            value = tuple(value)
+            value = _as_tuple(value)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+def _as_tuple(value: Any) -> Any:
+    """YAML/JSON lists -> (nested) tuples, so a loaded config equals the one it was saved from."""
+    return tuple(_as_tuple(v) for v in value) if isinstance(value, list) else value
 
 
 def to_dict(obj: Any) -> dict[str, Any]:

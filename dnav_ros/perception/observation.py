@@ -54,7 +54,7 @@ def observe(
     h, w = proj.depth.shape[2:]
     depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
     bins = bin_saliency(cfg, cell_saliency(depth))
-    selected = top_bins(cfg, bins)
+    selected = top_bins(cfg, bins, depth[:, 0])
     samples = sample_bins(cfg, proj.xyz, proj.range2, proj.cell, selected)
     k, s = cfg.top_k, cfg.n_sample
     idx = order[:, :, None, None]

@@ -35,14 +35,19 @@ def bin_saliency(cfg: PerceptionConfig, saliency: Tensor) -> Tensor:
     )[:, 0]
 
 
-def top_bins(cfg: PerceptionConfig, bins: Tensor) -> Tensor:
+def top_bins(cfg: PerceptionConfig, bins: Tensor, current_depth: Tensor) -> Tensor:
     """Indices [B,K] (n * n_bins_azimuth + m) of the K most salient bins, highest first.
 
-    Ties (a static scene has S = 0 everywhere) go to the lowest index, on every backend.
+    Ties -- a static scene has S = 0 everywhere -- go to the bins with the nearest return in
+    the current grid [B,H,W], then to the lowest index, so the local branch looks at the
+    closest structure rather than at an arbitrary bin. The tie-breakers are scaled far below
+    any real depth difference (1e-4 m), so they never reorder bins of different saliency.
     """
-    flat = bins.reshape(bins.shape[0], -1)
-    rank = torch.arange(flat.shape[1], device=flat.device, dtype=flat.dtype)
-    return torch.topk(flat - rank * 1e-6, cfg.top_k, dim=1).indices
+    b = bins.shape[0]
+    nearness = 1.0 - bin_saliency(cfg, -current_depth).neg() / cfg.sensing_radius  # [0, 1]
+    index = torch.arange(cfg.n_bins, device=bins.device, dtype=bins.dtype)
+    score = bins.reshape(b, -1) + 1e-4 * nearness.reshape(b, -1) - 1e-7 * index
+    return torch.topk(score, cfg.top_k, dim=1).indices
 
 
 class BinSamples(NamedTuple):

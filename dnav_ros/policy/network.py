@@ -85,6 +85,9 @@ class LocalBranch(nn.Module):
 class DNavNetwork(nn.Module):
     """Actor-critic on F_total = [F_global, F_local, F_state] (Sec. III.F)."""
 
+    # Constants to TorchScript, so a disabled branch is never compiled (ablations script too).
+    __constants__ = ("use_global", "use_local")
+
     def __init__(self, pcfg: PerceptionConfig, ncfg: NetworkConfig) -> None:
         super().__init__()
         self.use_global = ncfg.use_global

@@ -1,0 +1,149 @@
+"""The Fig. 2 network, its TorchScript/ONNX export and the sidecar-checked loader."""
+
+import json
+
+import pytest
+import torch
+
+from dnav_ros.config import to_dict
+from dnav_ros.perception import PerceptionConfig
+from dnav_ros.policy import (
+    DeterministicActor,
+    DNavNetwork,
+    ModelMismatchError,
+    NetworkConfig,
+    export_policy,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+)
+from dnav_ros.policy.export import example_inputs
+from dnav_ros.policy.onnx_check import check_onnx
+
+PCFG, NCFG = PerceptionConfig(), NetworkConfig()
+
+
+def network(pcfg=PCFG, ncfg=NCFG, seed=0):
+    torch.manual_seed(seed)
+    net = DNavNetwork(pcfg, ncfg).eval()
+    # Non-trivial actor weights, so that outputs depend on every input (the init gain is 0.01).
+    torch.nn.init.normal_(net.actor.weight, std=0.5)
+    return net
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "policy.pt"
+    net = network()
+    export_policy(net, PCFG, NCFG, out)
+    return net, out
+
+
+def test_output_shapes_and_range():
+    net = network()
+    action, value = net(*example_inputs(PCFG, batch=5))
+    assert action.shape == (5, 3) and value.shape == (5, 1)
+    assert torch.all(action.abs() <= 1)
+
+
+def test_every_branch_contributes():
+    net = network()
+    depth, points, mask, state = example_inputs(PCFG, batch=2)
+    base = DeterministicActor(net)(depth, points, mask, state)
+    for changed in (
+        (depth * 0.5, points, mask, state),
+        (depth, points + 0.3, mask, state),
+        (depth, points, mask, state + 1.0),
+    ):
+        assert not torch.allclose(DeterministicActor(net)(*changed), base)
+
+
+def test_masked_points_do_not_matter():
+    net = network()
+    depth, points, mask, state = example_inputs(PCFG, batch=2)
+    noise = torch.randn_like(points) * 10
+    moved = torch.where(mask[..., None], points, noise)
+    actor = DeterministicActor(net)
+    assert torch.allclose(actor(depth, points, mask, state), actor(depth, moved, mask, state))
+
+
+def test_torchscript_matches_eager(exported):
+    net, path = exported
+    policy = load_policy(path, PCFG)
+    inputs = example_inputs(PCFG, batch=3)
+    with torch.no_grad():
+        eager = DeterministicActor(net)(*inputs)
+    assert torch.allclose(policy.module(*inputs), eager, atol=1e-6)
+
+
+def test_batched_matches_single(exported):
+    _, path = exported
+    module = load_policy(path).module
+    inputs = example_inputs(PCFG, batch=4)
+    batched = module(*inputs)
+    for i in range(4):
+        single = module(*(x[i : i + 1] for x in inputs))
+        # float32: BLAS picks different kernels per batch size (observed up to ~5e-6).
+        assert torch.allclose(single, batched[i : i + 1], atol=1e-5)
+
+
+def test_onnx_matches_torchscript(exported):
+    _, path = exported
+    assert check_onnx(path, path.with_suffix(".onnx"), PCFG) <= 1e-5
+
+
+def test_sidecar_records_every_parameter(exported):
+    _, path = exported
+    sidecar = json.loads(path.with_suffix(".json").read_text())
+    assert sidecar["perception"] == to_dict(PCFG)
+    assert sidecar["network"] == to_dict(NCFG)
+    assert sidecar["inputs"]["depth"] == [3, 6, 36]
+    assert sidecar["inputs"]["points"] == [3, 3, 16, 3]
+
+
+def test_loader_names_the_mismatched_parameter(exported):
+    _, path = exported
+    with pytest.raises(ModelMismatchError) as err:
+        load_policy(path, PerceptionConfig(n_azimuth=72, bin_azimuth_cells=12, top_k=6))
+    message = str(err.value)
+    assert "n_azimuth: running configuration has 72, model was built with 36" in message
+    assert "top_k" in message and "bin_azimuth_cells" in message
+    assert "sensing_radius" not in message
+
+
+def test_loader_requires_a_sidecar(tmp_path, exported):
+    _, path = exported
+    lonely = tmp_path / "lonely.pt"
+    lonely.write_bytes(path.read_bytes())
+    with pytest.raises(ModelMismatchError, match="sidecar"):
+        load_policy(lonely)
+    with pytest.raises(FileNotFoundError, match="no built-in model"):
+        load_policy("builtin:does_not_exist")
+
+
+@pytest.mark.parametrize(
+    ("pcfg", "ncfg"),
+    [
+        (PCFG, NetworkConfig(use_local=False)),  # global only
+        (PCFG, NetworkConfig(use_global=False)),  # local only
+        (PerceptionConfig(top_k=1), NCFG),
+        (PerceptionConfig(top_k=6), NCFG),
+        (PerceptionConfig(history=6), NCFG),
+        (PerceptionConfig(history=1), NCFG),  # single frame (no-history baseline)
+    ],
+)
+def test_ablations_build_export_and_run(tmp_path, pcfg, ncfg):
+    net = network(pcfg, ncfg)
+    path = tmp_path / "m.pt"
+    export_policy(net, pcfg, ncfg, path, onnx=False)
+    policy = load_policy(path, pcfg)
+    assert policy.module(*example_inputs(pcfg, batch=2)).shape == (2, 3)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    net = network(seed=4)
+    save_checkpoint(tmp_path / "c.pt", net, PCFG, NCFG, {"steps": 12})
+    again, pcfg, ncfg, extra = load_checkpoint(tmp_path / "c.pt")
+    assert pcfg == PCFG and ncfg == NCFG and extra == {"steps": 12}
+    for (name, a), (_, b) in zip(net.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
