@@ -212,7 +212,7 @@ def test_stream_identity_and_conversion() -> None:
     assert all(0.9 <= g <= 1.1 for g in hb_gaps)
     assert px4.commands == []  # request_offboard and allow_arm default to false
     assert state["vehicle_system_id"] == 42 and state["rejected_commands"] == 1
-    assert state["link"] == "ok" and state["bridge"] == "standby"
+    assert state["link"] == "ok" and state["bridge"] == "standby" and state["link_thread_alive"]
 
 
 def test_only_the_px4_flight_controller_is_adopted() -> None:

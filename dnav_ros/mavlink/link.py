@@ -129,13 +129,14 @@ class MavlinkLink:
     def state(self) -> dict[str, Any]:
         with self._lock:
             snap = self._watchdog.snapshot()
-            pending = self._pending.action.value if self._pending else None
+        pending = self._pending  # owned by the link thread: read it once
         return {
             **snap,
+            "link_thread_alive": self._thread is not None and self._thread.is_alive(),
             "vehicle_system_id": self._target[0] if self._target else None,
             "component_id": self.cfg.component_id,
             "connection": self.cfg.connection,
-            "pending_command": pending,
+            "pending_command": pending.action.value if pending else None,
             "link_error": self._link_error,
             "recent_events": list(self._events),
             **self.stats,
@@ -153,6 +154,15 @@ class MavlinkLink:
 
     # ----------------------------------------------------------------- the link thread
     def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # a bug, not I/O: say so loudly, PX4's loss failsafe takes over
+            self._link_error = f"link thread stopped: {exc!r}"
+            if self._on_event is not None:
+                self._on_event(self._link_error)
+            raise
+
+    def _loop(self) -> None:
         next_setpoint = next_heartbeat = self._clock()
         while not self._stop.is_set():
             try:
