@@ -1,0 +1,163 @@
+"""Simulator parameters (Sec. IV.A of the paper, issue 3). Dataclass defaults are the single
+source of truth; ``config/scenarios/<name>.yaml`` holds only what a preset changes."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dnav_ros.config import load_yaml
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A Livox Mid-360-like sensor: 360 deg x [-7, 52] deg, non-repetitive pattern."""
+
+    n_rays: int = 2000  # rays per scan (the ROS tests use up to 20,000)
+    elevation_min_deg: float = -7.0
+    elevation_max_deg: float = 52.0
+    min_range: float = 0.1  # m: closer returns are dropped, as the Mid-360 does
+    max_range: float = 10.0  # m: no return beyond (only r_s + margin is ever used downstream)
+    range_noise_std: float = 0.02  # m, along the ray (0.3 for the paper's noise ablation)
+    dropout: float = 0.0  # probability that a return is lost
+    scan_rate_hz: float = 10.0  # 10 (Mid-360 default) or 20; must divide the control rate
+    n_sectors: int = 64  # azimuth buckets for obstacle culling (1 = no angular culling)
+
+    def __post_init__(self) -> None:
+        if self.n_rays < 1 or self.n_sectors < 1 or not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"LidarConfig: invalid {self}")
+        if not 0.0 < self.min_range < self.max_range:
+            raise ValueError(f"LidarConfig: need 0 < min_range < max_range in {self}")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Point-mass quadrotor tracking a velocity command through a first-order lag."""
+
+    max_speed: float = 3.0  # v_max, m/s: commands are clamped to this norm
+    tau_min: float = 0.45  # s, lag time constant drawn per episode from [tau_min, tau_max]
+    tau_max: float = 0.45
+    max_accel: float = 6.0  # m/s^2, norm limit on the tracking acceleration
+    max_yaw_rate: float = 2.0  # rad/s: the heading turns toward the active target at most this fast
+    odom_noise_std: float = 0.0  # m, white noise on the reported position (0.3 for the ablation)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.tau_min <= self.tau_max or self.max_speed <= 0 or self.max_accel <= 0:
+            raise ValueError(f"VehicleConfig: invalid {self}")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Arena and obstacle population. Sizes in metres, speeds in m/s, rates in rad/s."""
+
+    size: tuple[float, float, float] = (40.0, 40.0, 4.5)  # x, y, z (floor and ceiling hit rays)
+    edge_inset: float = 1.0  # start and goal lie this far inside their arena edge
+    height_range: tuple[float, float] = (0.5, 2.5)  # start and goal heights
+    clearance: float = 1.5  # no static obstacle within this xy radius of start, goal, rings
+    n_static: int = 300  # half boxes, half vertical cylinders
+    static_width: tuple[float, float] = (0.4, 1.1)
+    static_height: tuple[float, float] = (1.0, 4.5)
+    n_linear: int = 0  # dynamic cuboids and cylinders moving toward random targets
+    n_rotating: int = 0  # bars / baffles rotating in place about the vertical axis
+    dynamic_width: tuple[float, float] = (0.4, 1.1)
+    dynamic_height: tuple[float, float] = (4.0, 6.0)  # tall: clipped by the ceiling
+    dynamic_speed: tuple[float, float] = (0.5, 1.0)
+    dynamic_box: float = 5.0  # movers' targets lie within +-this of their anchor
+    speed_resample_s: float = 2.0
+    bar_length: tuple[float, float] = (1.5, 3.0)
+    bar_thickness: tuple[float, float] = (0.1, 0.3)
+    rotation_rate: tuple[float, float] = (0.5, 1.0)
+    n_wires: int = 0  # thin capsules, horizontal or slanted
+    wire_radius: tuple[float, float] = (0.01, 0.02)
+    wire_length: tuple[float, float] = (2.0, 6.0)
+    wire_height: tuple[float, float] = (0.5, 3.5)
+    wire_max_slant_deg: float = 30.0
+    n_balls: int = 0  # small fast objects thrown across the UAV's path
+    ball_radius: tuple[float, float] = (0.1, 0.15)
+    ball_speed: tuple[float, float] = (4.0, 8.0)
+    ball_throw_distance: float = 6.0  # m from the aim point, sideways to the path
+    ball_lead: tuple[float, float] = (1.5, 4.0)  # aim this far ahead of the UAV along its goal line
+    ball_wait: tuple[float, float] = (2.0, 6.0)  # s parked between throws (first: up to the max)
+    n_rings: int = 0  # box-ring gates on the start-goal line, a waypoint at each centre
+    ring_inner_half: float = 0.6  # half the square aperture
+    ring_bar: float = 0.12  # bar cross-section (thickness in the ring plane and depth)
+    ring_height: tuple[float, float] = (1.2, 2.5)
+    checkpoint_offset: float = 0.3  # checkpoints this far before / after the ring plane
+
+    def __post_init__(self) -> None:
+        if min(self.size) <= 0 or self.n_static < 0 or self.wire_radius[1] > 0.02:
+            raise ValueError(f"WorldConfig: invalid {self}")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Eqs. 9-14. ``crossing`` switches on the mission stage (R_cross, R_g gated on crossing)."""
+
+    near_goal_radius: float = 3.0  # eq. 9: R_v scaled by ``near_goal_scale`` inside this radius
+    near_goal_scale: float = 0.01
+    safety_buffer: float = 0.5  # eq. 11
+    collision_scale: float = 3.0  # eq. 11: R_c = -3 at min(D_t) = 0.3 m
+    lambda_v: float = 0.1  # eq. 12
+    lambda_a: float = 0.02  # eq. 12
+    out_of_bounds: float = -5.0  # R_o
+    goal: float = 3.0  # R_g
+    cross: tuple[float, float] = (3.0, 10.0)  # R_cross at the first and second checkpoint
+    crossing: bool = False  # eq. 14 mission stage
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """One scenario: world, sensor, vehicle, reward and episode rules."""
+
+    name: str = "dense_static"
+    dt: float = 0.05  # s, 20 Hz control
+    horizon: int = 1500  # steps per episode
+    collision_radius: float = 0.3  # m from the UAV centre to any true surface
+    success_radius: float = 0.5  # m from the final goal
+    way_goal: bool = False  # targets: ring waypoints then the goal (Sec. III.E); else goal only
+    world: WorldConfig = field(default_factory=WorldConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    @property
+    def scan_every(self) -> int:
+        """Control ticks per LiDAR scan."""
+        ratio = 1.0 / (self.dt * self.lidar.scan_rate_hz)
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(f"scan_rate_hz {self.lidar.scan_rate_hz} must divide 1/dt")
+        return round(ratio)
+
+
+PRESETS = (
+    "empty",
+    "dense_static",
+    "simple_dynamic",
+    "medium_dynamic",
+    "complex_dynamic",
+    "ring_crossing",
+)
+
+
+def scenario_dirs() -> list[Path]:
+    """Where preset YAML files live: the source tree, then an installed share/ folder."""
+    return [
+        Path(__file__).resolve().parents[2] / "config" / "scenarios",
+        Path(sys.prefix) / "share" / "dnav_ros" / "config" / "scenarios",
+    ]
+
+
+def load_scenario(name_or_path: str | Path) -> SimConfig:
+    """A preset by name (``config/scenarios/<name>.yaml``) or any YAML file by path."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        found = [
+            d / f"{name_or_path}.yaml"
+            for d in scenario_dirs()
+            if (d / f"{name_or_path}.yaml").exists()
+        ]
+        if not found:
+            raise FileNotFoundError(f"no scenario {name_or_path!r}; presets: {', '.join(PRESETS)}")
+        path = found[0]
+    return load_yaml(SimConfig, path)

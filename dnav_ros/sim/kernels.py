@@ -1,0 +1,392 @@
+"""Compiled (numba) ray casting and surface distances against the world's analytic primitives.
+
+Primitive rows (float64, one array per kind, [B, n, cols], every env the same counts):
+
+* box      ``cx cy cz hx hy hz cos(yaw) sin(yaw)`` -- centre, half extents, yaw about z
+* cylinder ``cx cy z0 z1 r`` -- vertical, from z0 to z1
+* sphere   ``cx cy cz r``
+* capsule  ``ax ay az bx by bz r`` -- segment a-b swept by r (thin wires)
+
+Floor (z = 0) and ceiling (z = H) are hit by rays too. Rays are culled per environment first by
+range, then by azimuth: each obstacle's horizontal footprint circle (centre, r_xy) subtends an
+azimuth interval seen from the sensor, and a ray is only tested against the obstacles whose
+interval covers its azimuth sector. This is exact, not approximate: every point of an obstacle
+lies within r_xy of its centre horizontally, so its azimuth from the sensor is inside the
+interval. ``n_sectors = 1`` disables the angular culling (the reference used in the tests).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+BOX_COLS, CYL_COLS, SPH_COLS, CAP_COLS = 8, 5, 4, 7
+_EPS = 1e-9
+_TWO_PI = 2.0 * math.pi
+# fastmath without "ninf": the kernels use inf as "no hit".
+_JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
+
+
+@nb.njit(**_JIT)
+def _slab(o, d, h, tnear, tfar):
+    """Clip the interval (tnear, tfar) to the slab |o + t d| <= h; empty -> tnear > tfar."""
+    if abs(d) < _EPS:
+        return (tnear, tfar) if abs(o) <= h else (np.inf, -np.inf)
+    t1, t2 = (-h - o) / d, (h - o) / d
+    if t1 > t2:
+        t1, t2 = t2, t1
+    return max(tnear, t1), min(tfar, t2)
+
+
+@nb.njit(**_JIT)
+def _entry(tnear, tfar):
+    """First positive t of a convex interval (the exit point when the origin is inside)."""
+    if tnear > tfar or tfar <= _EPS:
+        return np.inf
+    return tnear if tnear > _EPS else tfar
+
+
+@nb.njit(**_JIT)
+def ray_box(ox, oy, oz, dx, dy, dz, rows, i):
+    """First t > 0 where the ray meets a yawed box (slab test in the box frame); inf if none."""
+    c, s = rows[i, 6], rows[i, 7]
+    px, py = ox - rows[i, 0], oy - rows[i, 1]
+    tnear, tfar = _slab(c * px + s * py, c * dx + s * dy, rows[i, 3], -np.inf, np.inf)
+    tnear, tfar = _slab(-s * px + c * py, -s * dx + c * dy, rows[i, 4], tnear, tfar)
+    tnear, tfar = _slab(oz - rows[i, 2], dz, rows[i, 5], tnear, tfar)
+    return _entry(tnear, tfar)
+
+
+@nb.njit(**_JIT)
+def ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i):
+    """Vertical capped cylinder = infinite cylinder intersected with the slab z0 <= z <= z1."""
+    px, py = ox - rows[i, 0], oy - rows[i, 1]
+    r = rows[i, 4]
+    a = dx * dx + dy * dy
+    cc = px * px + py * py - r * r
+    if a < _EPS:
+        if cc > 0.0:
+            return np.inf
+        tnear, tfar = -np.inf, np.inf
+    else:
+        b = px * dx + py * dy
+        disc = b * b - a * cc
+        if disc < 0.0:
+            return np.inf
+        sq = math.sqrt(disc)
+        tnear, tfar = (-b - sq) / a, (-b + sq) / a
+    half = 0.5 * (rows[i, 3] - rows[i, 2])
+    tnear, tfar = _slab(oz - rows[i, 2] - half, dz, half, tnear, tfar)
+    return _entry(tnear, tfar)
+
+
+@nb.njit(**_JIT)
+def _sphere_t(px, py, pz, dx, dy, dz, r):
+    """Unit-direction ray from p (relative to the centre) against a sphere of radius r."""
+    b = px * dx + py * dy + pz * dz
+    disc = b * b - (px * px + py * py + pz * pz - r * r)
+    if disc < 0.0:
+        return np.inf
+    sq = math.sqrt(disc)
+    return _entry(-b - sq, -b + sq)
+
+
+@nb.njit(**_JIT)
+def ray_sphere(ox, oy, oz, dx, dy, dz, rows, i):
+    """Unit-direction ray against a sphere."""
+    return _sphere_t(ox - rows[i, 0], oy - rows[i, 1], oz - rows[i, 2], dx, dy, dz, rows[i, 3])
+
+
+@nb.njit(**_JIT)
+def ray_capsule(ox, oy, oz, dx, dy, dz, rows, i):
+    """Unit-direction ray against a capsule (a thin wire): the swept cylinder, then the end caps."""
+    bax, bay, baz = rows[i, 3] - rows[i, 0], rows[i, 4] - rows[i, 1], rows[i, 5] - rows[i, 2]
+    oax, oay, oaz = ox - rows[i, 0], oy - rows[i, 1], oz - rows[i, 2]
+    r = rows[i, 6]
+    baba = bax * bax + bay * bay + baz * baz
+    bard = bax * dx + bay * dy + baz * dz
+    baoa = bax * oax + bay * oay + baz * oaz
+    rdoa = dx * oax + dy * oay + dz * oaz
+    oaoa = oax * oax + oay * oay + oaz * oaz
+    a = baba - bard * bard
+    b = baba * rdoa - baoa * bard
+    c = baba * oaoa - baoa * baoa - r * r * baba
+    disc = b * b - a * c
+    if disc < 0.0:
+        return np.inf
+    if a > _EPS:
+        t = (-b - math.sqrt(disc)) / a
+        y = baoa + t * bard
+        if 0.0 < y < baba:
+            return t if t > _EPS else np.inf
+    # Otherwise the ray can only enter through one of the hemispherical caps.
+    return min(
+        _sphere_t(oax, oay, oaz, dx, dy, dz, r),
+        _sphere_t(ox - rows[i, 3], oy - rows[i, 4], oz - rows[i, 5], dx, dy, dz, r),
+    )
+
+
+@nb.njit(**_JIT)
+def footprint(kind, rows, i):
+    """(cx, cy, r_xy): a horizontal circle containing the primitive's footprint."""
+    if kind == 0:
+        return rows[i, 0], rows[i, 1], math.sqrt(rows[i, 3] * rows[i, 3] + rows[i, 4] * rows[i, 4])
+    if kind == 1:
+        return rows[i, 0], rows[i, 1], rows[i, 4]
+    if kind == 2:
+        return rows[i, 0], rows[i, 1], rows[i, 3]
+    hx, hy = 0.5 * (rows[i, 3] - rows[i, 0]), 0.5 * (rows[i, 4] - rows[i, 1])
+    return rows[i, 0] + hx, rows[i, 1] + hy, math.sqrt(hx * hx + hy * hy) + rows[i, 6]
+
+
+@nb.njit(**_JIT)
+def z_extent(kind, rows, i):
+    """(z_min, z_max) of a primitive."""
+    if kind == 0:
+        return rows[i, 2] - rows[i, 5], rows[i, 2] + rows[i, 5]
+    if kind == 1:
+        return rows[i, 2], rows[i, 3]
+    if kind == 2:
+        return rows[i, 2] - rows[i, 3], rows[i, 2] + rows[i, 3]
+    return min(rows[i, 2], rows[i, 5]) - rows[i, 6], max(rows[i, 2], rows[i, 5]) + rows[i, 6]
+
+
+@nb.njit(**_JIT)
+def _hit(kind, ox, oy, oz, dx, dy, dz, rows, i):
+    if kind == 0:
+        return ray_box(ox, oy, oz, dx, dy, dz, rows, i)
+    if kind == 1:
+        return ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i)
+    if kind == 2:
+        return ray_sphere(ox, oy, oz, dx, dy, dz, rows, i)
+    return ray_capsule(ox, oy, oz, dx, dy, dz, rows, i)
+
+
+@nb.njit(**_JIT)
+def _splitmix(x):
+    """Counter-based hash: noise that depends only on (seed, tick, env, ray), not on threads."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+@nb.njit(**_JIT)
+def fast_atan2(y, x):
+    """atan2 to within 1e-5 rad, a few times cheaper than libm's on this CPU (one per ray)."""
+    ax, ay = abs(x), abs(y)
+    mx = max(ax, ay)
+    if mx == 0.0:
+        return 0.0
+    a = min(ax, ay) / mx
+    s = a * a
+    r = ((-0.0464964749 * s + 0.15931422) * s - 0.327622764) * s * a + a
+    if ay > ax:
+        r = 0.5 * math.pi - r
+    if x < 0.0:
+        r = math.pi - r
+    return -r if y < 0.0 else r
+
+
+_ATAN_MARGIN = 1e-4  # rad added to each culling interval: covers fast_atan2's error
+
+
+@nb.njit(parallel=True, **_JIT)
+def cast_scans(
+    origins,
+    rotations,
+    dirs_body,
+    scan_mask,
+    boxes,
+    cylinders,
+    spheres,
+    capsules,
+    ceiling,
+    min_range,
+    max_range,
+    noise_std,
+    dropout,
+    key,
+    n_sectors,
+    out_points,
+    out_valid,
+):
+    """One LiDAR scan for every env with ``scan_mask``: body-frame points and validity.
+
+    origins [B,3] sensor positions (world), rotations [B,3,3] body->world, dirs_body [N,3] unit
+    ray directions (body frame). A return needs min_range <= range < max_range; range noise is
+    applied along the ray (approximately Gaussian: a sum of three uniforms from one hash) and a
+    return is dropped with probability ``dropout``. out_points [B,N,3] float32 (zeros where
+    invalid) and out_valid [B,N] bool are written for the scanned envs only.
+
+    Per env: obstacles within range are bucketed into azimuth sectors, each sector's list sorted
+    by the obstacle's nearest possible horizontal distance, so a ray walks its sector front to
+    back and stops as soon as that distance exceeds the horizontal reach of its best hit so far
+    (the floor or ceiling bounds most rays to a few metres). Within the footprint's distance
+    band [near, far] a ray's height is monotonic, so one that passes wholly above or below an
+    obstacle's z extent there is skipped without an intersection test, and so is one whose
+    horizontal line misses the footprint circle.
+    """
+    n_env, n_rays = out_valid.shape
+    arrays = (boxes, cylinders, spheres, capsules)
+    counts = np.array([a.shape[1] for a in arrays])
+    total = counts.sum()
+    sector_scale = n_sectors / _TWO_PI
+    for b in nb.prange(n_env):
+        if not scan_mask[b]:
+            continue
+        ox, oy, oz = origins[b, 0], origins[b, 1], origins[b, 2]
+        # 1) range + azimuth culling: obstacle c covers sectors lo[c] .. lo[c] + span[c] - 1.
+        kind = np.empty(total, np.int64)
+        index = np.empty(total, np.int64)
+        near = np.empty(total)
+        far = np.empty(total)
+        circle = np.empty((total, 3))  # footprint centre relative to the sensor, radius
+        lo = np.empty(total, np.int64)
+        span = np.empty(total, np.int64)
+        n_cand = 0
+        for k in range(4):
+            arr = arrays[k][b]
+            for j in range(counts[k]):
+                cx, cy, rxy = footprint(k, arr, j)
+                ex, ey = cx - ox, cy - oy
+                dxy = math.sqrt(ex * ex + ey * ey)
+                if dxy - rxy > max_range:
+                    continue
+                kind[n_cand], index[n_cand], near[n_cand] = k, j, max(dxy - rxy, 0.0)
+                far[n_cand] = dxy + rxy
+                circle[n_cand, 0], circle[n_cand, 1], circle[n_cand, 2] = ex, ey, rxy
+                if dxy <= rxy or n_sectors == 1:
+                    lo[n_cand], span[n_cand] = 0, n_sectors
+                else:
+                    half = math.asin(rxy / dxy) + _ATAN_MARGIN
+                    az = fast_atan2(ey, ex) + math.pi
+                    s0 = math.floor((az - half) * sector_scale)
+                    s1 = math.floor((az + half) * sector_scale)
+                    lo[n_cand], span[n_cand] = s0 % n_sectors, min(s1 - s0 + 1, n_sectors)
+                n_cand += 1
+        order = np.argsort(near[:n_cand])
+        # 2) sector -> candidate rows (CSR, copied so a ray reads them contiguously).
+        start = np.zeros(n_sectors + 1, np.int64)
+        for c in range(n_cand):
+            for q in range(span[c]):
+                start[(lo[c] + q) % n_sectors + 1] += 1
+        for s in range(n_sectors):
+            start[s + 1] += start[s]
+        fill = start[:-1].copy()
+        m_kind = np.empty(start[n_sectors], np.int64)
+        m_near = np.empty(start[n_sectors])
+        m_far = np.empty(start[n_sectors])
+        m_zlo = np.empty(start[n_sectors])
+        m_zhi = np.empty(start[n_sectors])
+        m_circle = np.empty((start[n_sectors], 3))
+        m_rows = np.empty((start[n_sectors], BOX_COLS))
+        for c in order:
+            k, j = kind[c], index[c]
+            src = arrays[k][b]
+            zlo, zhi = z_extent(k, src, j)
+            for q in range(span[c]):
+                s = (lo[c] + q) % n_sectors
+                m = fill[s]
+                m_kind[m], m_near[m], m_far[m], m_zlo[m], m_zhi[m] = k, near[c], far[c], zlo, zhi
+                for col in range(3):
+                    m_circle[m, col] = circle[c, col]
+                for col in range(src.shape[1]):
+                    m_rows[m, col] = src[j, col]
+                fill[s] += 1
+        # 3) rays.
+        rot = rotations[b]
+        for i in range(n_rays):
+            bx, by, bz = dirs_body[i, 0], dirs_body[i, 1], dirs_body[i, 2]
+            dx = rot[0, 0] * bx + rot[0, 1] * by + rot[0, 2] * bz
+            dy = rot[1, 0] * bx + rot[1, 1] * by + rot[1, 2] * bz
+            dz = rot[2, 0] * bx + rot[2, 1] * by + rot[2, 2] * bz
+            t = max_range
+            if dz < -_EPS and oz > 0.0:
+                t = min(t, -oz / dz)
+            elif dz > _EPS and oz < ceiling:
+                t = min(t, (ceiling - oz) / dz)
+            hit = t < max_range
+            horiz = math.sqrt(dx * dx + dy * dy)
+            slope = dz / max(horiz, _EPS)  # height gained per horizontal metre
+            s = int((fast_atan2(dy, dx) + math.pi) * sector_scale)
+            s = min(max(s, 0), n_sectors - 1)
+            for m in range(start[s], start[s + 1]):
+                if m_near[m] > t * horiz:
+                    break
+                z_near = oz + slope * m_near[m]
+                z_far = oz + slope * m_far[m]
+                if min(z_near, z_far) > m_zhi[m] or max(z_near, z_far) < m_zlo[m]:
+                    continue
+                cross = dx * m_circle[m, 1] - dy * m_circle[m, 0]
+                reach = m_circle[m, 2] * horiz
+                if cross * cross > reach * reach:
+                    continue
+                th = _hit(m_kind[m], ox, oy, oz, dx, dy, dz, m_rows, m)
+                if th < t:
+                    t, hit = th, True
+            if hit and (noise_std > 0.0 or dropout > 0.0):
+                h = _splitmix(key ^ _splitmix(np.uint64(b * n_rays + i)))
+                u1 = float(h & np.uint64(0xFFFF)) / 65536.0
+                u2 = float((h >> np.uint64(16)) & np.uint64(0xFFFF)) / 65536.0
+                u3 = float((h >> np.uint64(32)) & np.uint64(0xFFFF)) / 65536.0
+                u4 = float(h >> np.uint64(48)) / 65536.0
+                # Irwin-Hall(3) has variance 1/4: scale by 2 for unit variance.
+                t += noise_std * 2.0 * (u1 + u2 + u3 - 1.5)
+                hit = u4 >= dropout
+            hit = hit and t >= min_range
+            out_valid[b, i] = hit
+            if not hit:
+                t = 0.0
+            out_points[b, i, 0] = bx * t
+            out_points[b, i, 1] = by * t
+            out_points[b, i, 2] = bz * t
+
+
+@nb.njit(**_JIT)
+def sdf(kind, px, py, pz, rows, i):
+    """Signed distance from a point to a primitive's surface (negative inside)."""
+    if kind == 0:
+        c, s = rows[i, 6], rows[i, 7]
+        ex, ey = px - rows[i, 0], py - rows[i, 1]
+        q0 = abs(c * ex + s * ey) - rows[i, 3]
+        q1 = abs(-s * ex + c * ey) - rows[i, 4]
+        q2 = abs(pz - rows[i, 2]) - rows[i, 5]
+        outside = math.sqrt(max(q0, 0.0) ** 2 + max(q1, 0.0) ** 2 + max(q2, 0.0) ** 2)
+        return outside + min(max(q0, max(q1, q2)), 0.0)
+    if kind == 1:
+        ex, ey = px - rows[i, 0], py - rows[i, 1]
+        qr = math.sqrt(ex * ex + ey * ey) - rows[i, 4]
+        qz = max(rows[i, 2] - pz, pz - rows[i, 3])
+        return math.sqrt(max(qr, 0.0) ** 2 + max(qz, 0.0) ** 2) + min(max(qr, qz), 0.0)
+    if kind == 2:
+        ex, ey, ez = px - rows[i, 0], py - rows[i, 1], pz - rows[i, 2]
+        return math.sqrt(ex * ex + ey * ey + ez * ez) - rows[i, 3]
+    bax, bay, baz = rows[i, 3] - rows[i, 0], rows[i, 4] - rows[i, 1], rows[i, 5] - rows[i, 2]
+    pax, pay, paz = px - rows[i, 0], py - rows[i, 1], pz - rows[i, 2]
+    baba = bax * bax + bay * bay + baz * baz
+    h = 0.0 if baba < _EPS else min(max((pax * bax + pay * bay + paz * baz) / baba, 0.0), 1.0)
+    ex, ey, ez = pax - h * bax, pay - h * bay, paz - h * baz
+    return math.sqrt(ex * ex + ey * ey + ez * ez) - rows[i, 6]
+
+
+@nb.njit(parallel=True, **_JIT)
+def surface_distance(positions, boxes, cylinders, spheres, capsules, ceiling, out):
+    """out[b] = distance from positions[b] to the nearest true surface, floor and ceiling included.
+
+    Obstacles whose footprint circle is farther than the best distance so far are skipped.
+    """
+    arrays = (boxes, cylinders, spheres, capsules)
+    for b in nb.prange(positions.shape[0]):
+        px, py, pz = positions[b, 0], positions[b, 1], positions[b, 2]
+        best = min(pz, ceiling - pz)
+        for k in range(4):
+            arr = arrays[k][b]
+            for j in range(arr.shape[0]):
+                cx, cy, rxy = footprint(k, arr, j)
+                if math.sqrt((cx - px) ** 2 + (cy - py) ** 2) - rxy >= best:
+                    continue
+                best = min(best, sdf(k, px, py, pz, arr, j))
+        out[b] = best

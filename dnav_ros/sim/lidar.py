@@ -1,0 +1,81 @@
+"""Livox Mid-360-like LiDAR: a non-repetitive scan pattern cast by the compiled kernel."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dnav_ros.sim import kernels
+from dnav_ros.sim.config import LidarConfig
+from dnav_ros.sim.world import World
+
+# The R2 low-discrepancy sequence (Roberts): 1/phi2 and 1/phi2^2, phi2 the plastic number.
+_R2 = (0.7548776662466927, 0.5698402909980532)
+_MASK64 = (1 << 64) - 1
+
+
+def scan_pattern(cfg: LidarConfig, frame: int) -> np.ndarray:
+    """Unit ray directions [N,3] (body frame, FLU) of scan number ``frame``.
+
+    Ray j = frame * N + i of one endless R2 sequence: each scan covers 360 deg x
+    [elevation_min, elevation_max] evenly (uniform in azimuth and in sin(elevation), i.e. per
+    solid angle) and successive scans fill the gaps of the previous ones, like the Mid-360's
+    non-repetitive rosette: the pattern never repeats, so over a few frames thin structures that
+    fall between one scan's rays are hit.
+    """
+    n = cfg.n_rays
+    i = np.arange(n, dtype=np.float64)
+    # frac(frame * n * g) without forming the huge product frame * n * g.
+    base = [((frame % (1 << 24)) * ((n * g) % 1.0)) % 1.0 for g in _R2]
+    u = (0.5 + base[0] + i * _R2[0]) % 1.0
+    v = (0.5 + base[1] + i * _R2[1]) % 1.0
+    lo, hi = (
+        math.sin(math.radians(cfg.elevation_min_deg)),
+        math.sin(math.radians(cfg.elevation_max_deg)),
+    )
+    sin_el = lo + v * (hi - lo)
+    cos_el = np.sqrt(1.0 - sin_el * sin_el)
+    az = 2.0 * np.pi * u - np.pi
+    return np.stack((cos_el * np.cos(az), cos_el * np.sin(az), sin_el), axis=1)
+
+
+class Lidar:
+    """Scans B environments at once; output buffers are reused from call to call."""
+
+    def __init__(self, cfg: LidarConfig, batch_size: int, seed: int) -> None:
+        self.cfg = cfg
+        self.seed = seed
+        self.points = np.zeros((batch_size, cfg.n_rays, 3), np.float32)
+        self.valid = np.zeros((batch_size, cfg.n_rays), bool)
+
+    def scan(
+        self,
+        world: World,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        envs: np.ndarray,
+        frame: int,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Scan the envs in bool mask ``envs`` from poses (positions [B,3], body->world
+        rotations [B,3,3]); returns body-frame points [B,N,3] float32 and valid [B,N] (rows of
+        the other envs are left as they were)."""
+        cfg = self.cfg
+        key = np.uint64((self.seed * 0x9E3779B97F4A7C15 + frame * 0xD1B54A32D192ED03) & _MASK64)
+        kernels.cast_scans(
+            np.ascontiguousarray(positions, dtype=np.float64),
+            np.ascontiguousarray(rotations, dtype=np.float64),
+            scan_pattern(cfg, frame),
+            np.ascontiguousarray(envs, dtype=bool),
+            *world.arrays(),
+            world.cfg.size[2],
+            cfg.min_range,
+            cfg.max_range,
+            cfg.range_noise_std,
+            cfg.dropout,
+            key,
+            cfg.n_sectors,
+            self.points,
+            self.valid,
+        )
+        return self.points, self.valid
