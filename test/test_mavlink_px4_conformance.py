@@ -189,8 +189,8 @@ def test_stream_identity_and_conversion() -> None:
         wait_until(lambda: len(px4.setpoints) >= 60, 6.0, "60 setpoints")
         assert not link.submit_command(VelocityCommand(math.nan, 0.0, 0.0, 0.0))
         nav.cmd = VelocityCommand(10.0, 0.0, 0.0, 0.0, body=True)  # clamped, body frame
-        wait_until(lambda: px4.setpoints[-1].frame == frames.MAV_FRAME_BODY_NED, 2.0, "body")
-        time.sleep(0.2)  # a few more body-frame setpoints on the wire (not a DDS wait)
+        wait_until(lambda: sum(s.frame == frames.MAV_FRAME_BODY_NED for s in px4.setpoints) >= 5,
+                   2.0, "body-frame setpoints")
         sps = list(px4.setpoints)
         hbs = list(px4.companion_heartbeats)
         state = link.state()
@@ -263,7 +263,7 @@ def test_denied_offboard_is_reported_and_not_retried() -> None:
         assert "DENIED" in state["latch_reason"] and state["mode_rejections"] == 1
         wait_until(lambda: len(px4.setpoints) >= 60, 3.0, "1 s more of stream")
         assert len(px4.commands_of(SET_MODE)) == 1 and px4.commands_of(ARM) == []
-        assert state["output"] == "zero" or link.state()["output"] == "zero"
+        assert link.state()["output"] == "zero"
 
 
 def test_allow_arm_arms_after_offboard_without_force() -> None:
@@ -286,8 +286,9 @@ def test_stalled_navigator_zero_velocity_then_hold() -> None:
         assert 1.0 <= hold.t - t_stall <= 1.2, "Hold request outside [1.0, 1.2] s"
         assert hold.params[:3] == (1.0, 4.0, 3.0) and hold.result == 0
         assert link.state()["bridge"] == "hold_requested"
+        n = len(px4.setpoints)
         nav.resume()  # the navigator comes back: latched, so no OFFBOARD, zero on the wire
-        wait_until(lambda: len(px4.setpoints) >= len(after) + 40, 3.0, "2 s more stream")
+        wait_until(lambda: len(px4.setpoints) >= n + 40, 3.0, "2 s more stream")
         assert len(px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)) == 1
         assert px4.setpoints[-1].vx == 0.0
         ok, message = link.engage()
