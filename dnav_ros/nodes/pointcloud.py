@@ -58,7 +58,8 @@ def read_xyz(msg: PointCloud2) -> np.ndarray:
     order = ">" if msg.is_bigendian else "<"
     for name in ("x", "y", "z"):
         f = fields[name]
-        if f.datatype not in _NUMPY_OF or f.offset + np.dtype(_NUMPY_OF[f.datatype]).itemsize > step:
+        size = np.dtype(_NUMPY_OF[f.datatype]).itemsize if f.datatype in _NUMPY_OF else step + 1
+        if f.offset + size > step:
             raise CloudFormatError(f"field {name!r}: datatype {f.datatype} at offset {f.offset}")
     dtype = np.dtype(
         {
