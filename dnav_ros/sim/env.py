@@ -1,0 +1,394 @@
+"""The vectorised navigation environment: world + LiDAR + vehicle + perception + rewards.
+
+``NavEnv.step`` takes the policy's normalised action [B,3] in [-1,1] (goal-aligned frame, Sec.
+III.F) and returns the perception observation, the eq. 13/14 reward, and done flags; finished
+environments are reset inside the step (their returned observation is the new episode's first).
+
+One tick (dt = 0.05 s): command -> vehicle lag -> obstacles move -> collision / bounds / goal /
+ring checks on the true geometry -> LiDAR scan (the envs whose scan is due) -> perception.
+R_s and R_c use D_t, the current depth grid: for the others it is frame 0 of the returned
+observation; for an env that just finished (whose returned observation already belongs to its
+next episode) it is perceived from its last scan at the terminal pose, before the reset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dnav_ros.perception import (
+    Observation,
+    PerceptionConfig,
+    ScanHistory,
+    action_to_velocity,
+    advance_target,
+    observe,
+)
+from dnav_ros.sim import rewards
+from dnav_ros.sim.config import SimConfig
+from dnav_ros.sim.lidar import Lidar
+from dnav_ros.sim.vehicle import Vehicle
+from dnav_ros.sim.world import World
+
+METRICS = ("success", "collision", "out_of_bounds", "timeout", "reached_goal", "crossed")
+
+
+class StepResult(NamedTuple):
+    """obs (after auto-reset), reward [B], done [B], terminated [B] (collision, out of bounds
+    or goal), truncated [B] (horizon), terms (eq. 13/14 terms, [B] each), episodes (metrics of
+    the episodes that ended this step: ``env`` ids plus one [n] tensor per metric)."""
+
+    obs: Observation
+    reward: Tensor
+    done: Tensor
+    terminated: Tensor
+    truncated: Tensor
+    terms: dict[str, Tensor]
+    episodes: dict[str, Tensor]
+
+
+def default_device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+class NavEnv:
+    """B simulated UAVs, each in its own world; state tensors on ``device`` (the world geometry
+    and the ray caster stay on the CPU, where the compiled kernel runs)."""
+
+    def __init__(
+        self,
+        cfg: SimConfig,
+        perception: PerceptionConfig | None = None,
+        batch_size: int = 1,
+        seed: int = 0,
+        device: torch.device | str | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
+        if self.pcfg.max_speed != cfg.vehicle.max_speed:
+            raise ValueError("perception max_speed (action scale) must equal the vehicle's v_max")
+        self.batch_size = b = batch_size
+        self.device = torch.device(device) if device is not None else default_device()
+        self.seed = seed
+        self.scan_every = cfg.scan_every
+        self.world = World(cfg.world, b, seed)
+        self.lidar = Lidar(cfg.lidar, b, seed)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen)
+        self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device)
+        # Pose of each env's latest scan (its points stay in the LiDAR's buffers): terminal D_t.
+        self.scan_rotation = self.vehicle.rotation.clone()
+        self.scan_position = self.vehicle.odom_position.clone()
+        n_rings = cfg.world.n_rings
+        n_targets = n_rings + 1 if cfg.way_goal else 1
+        dev = self.device
+        self.targets = torch.zeros(b, n_targets, 3, device=dev)
+        self.n_targets = torch.full((b,), n_targets, dtype=torch.long, device=dev)
+        self.active = torch.zeros(b, dtype=torch.long, device=dev)
+        self.ring_stage = np.zeros((b, n_rings), np.int64)  # 0, 1 (first checkpoint), 2 (crossed)
+        self.steps = np.zeros(b, np.int64)
+        # Scans are staggered over the envs so each tick casts about B / scan_every of them.
+        self.phase = np.arange(b) % self.scan_every
+        self.tick = 0
+        self.commands = torch.zeros(3, b, 3, device=dev)  # v_cmd at t, t-1, t-2 (eq. 12)
+        self.prev_accel = torch.zeros(b, 3, device=dev)
+        self.episode_return = torch.zeros(b, device=dev)
+        self.speed_sum = torch.zeros(b, device=dev)
+        self.psi0 = torch.zeros(b, device=dev)
+        self.obs: Observation | None = None
+
+    # ------------------------------------------------------------------------------ helpers
+    def _np(self, t: Tensor) -> np.ndarray:
+        return t.detach().to("cpu", torch.float64).numpy()
+
+    def _t(self, a: np.ndarray, dtype: torch.dtype = torch.float32) -> Tensor:
+        return torch.as_tensor(a, dtype=dtype).to(self.device)
+
+    @property
+    def target(self) -> Tensor:
+        """Active target [B,3] (waypoint or final goal)."""
+        return self.targets.gather(1, self.active[:, None, None].expand(-1, 1, 3))[:, 0]
+
+    @property
+    def target_is_final(self) -> Tensor:
+        return self.active == self.n_targets - 1
+
+    @property
+    def goal(self) -> Tensor:
+        return self.targets[:, -1]
+
+    def _scan(self, envs: np.ndarray, reset: np.ndarray | None = None) -> None:
+        v = self.vehicle
+        points, valid = self.lidar.scan(
+            self.world, self._np(v.position), self._np(v.rotation), envs, self.tick
+        )
+        envs_t = self._t(envs, torch.bool)
+        self.scan_rotation[envs_t] = v.rotation[envs_t]
+        self.scan_position[envs_t] = v.odom_position[envs_t]
+        self.history.push(
+            self._t(points),
+            self._t(valid, torch.bool),
+            v.rotation,
+            v.odom_position,
+            scanned=envs_t,
+            reset=None if reset is None else self._t(reset, torch.bool),
+        )
+
+    def _observe(self) -> Observation:
+        v = self.vehicle
+        self.obs = observe(
+            self.pcfg,
+            self.history,
+            v.odom_position,
+            v.velocity,
+            v.acceleration,
+            self.target,
+            self.target_is_final,
+        )
+        self.psi0 = self.obs.psi0
+        return self.obs
+
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        """New episodes for the envs in bool mask ``envs`` (world, vehicle, targets, counters)."""
+        ids = np.flatnonzero(envs)
+        self.world.generate(ids)
+        mask = self._t(envs, torch.bool)
+        start = self._t(self.world.start[ids])
+        if self.cfg.way_goal:
+            points = np.concatenate((self.world.ring_centre[ids], self.world.goal[ids, None]), 1)
+        else:
+            points = self.world.goal[ids, None]
+        self.targets[mask] = self._t(points)
+        self.active[mask] = 0
+        first = self.targets[mask, 0]
+        yaw = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
+        self.vehicle.reset(mask, start, yaw)
+        self.ring_stage[ids] = 0
+        self.steps[ids] = 0
+        self.commands[:, mask] = 0.0
+        self.prev_accel[mask] = 0.0
+        self.episode_return[mask] = 0.0
+        self.speed_sum[mask] = 0.0
+
+    # ---------------------------------------------------------------------------------- API
+    def reset(self) -> Observation:
+        """Start a new episode in every env and return the first observation."""
+        every = np.ones(self.batch_size, bool)
+        self._reset_envs(every)
+        self._scan(every, reset=every)
+        return self._observe()
+
+    def step(self, action: Tensor) -> StepResult:
+        """Apply normalised actions [B,3] for one control tick; auto-reset finished envs."""
+        cfg, world, v = self.cfg, self.world, self.vehicle
+        target = self.target
+        command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed)
+        self.commands = torch.stack((command, self.commands[0], self.commands[1]))
+        previous = self._np(v.position)
+        heading = torch.atan2(
+            target[:, 1] - v.odom_position[:, 1], target[:, 0] - v.odom_position[:, 0]
+        )
+        v.step(command, heading, cfg.dt)
+        self.steps += 1
+        self.tick += 1
+        position = self._np(v.position)
+        world.advance(cfg.dt, position, world.goal)
+
+        # Episode rules on the true geometry.
+        collision = world.surface_distance(position) < cfg.collision_radius
+        size = np.asarray(cfg.world.size)
+        out = ((position < 0.0) | (position > size)).any(-1)
+        first_cp, second_cp = self._crossings(previous, position)
+        crossed = (self.ring_stage == 2).all(-1)
+        reached = np.linalg.norm(position - world.goal, axis=-1) < cfg.success_radius
+        terminated = collision | out | reached
+        truncated = ~terminated & (self.steps >= cfg.horizon)
+        done = terminated | truncated
+
+        # Reward terms that need no depth grid (before any reset touches the state).
+        rc = cfg.reward
+        goal_ok = reached & ~collision & (crossed | (not rc.crossing))
+        cross = (first_cp * rc.cross[0] + second_cp * rc.cross[1]).sum(-1) if rc.crossing else 0.0
+        terms = {
+            "constant": torch.ones(self.batch_size, device=self.device),
+            "progress": rewards.progress(rc, v.velocity, v.position, target),
+            "smoothness": rewards.smoothness(
+                rc,
+                self.commands[0],
+                self.commands[1],
+                self.commands[2],
+                v.acceleration,
+                self.prev_accel,
+            ),
+            "out_of_bounds": self._t(out * rc.out_of_bounds),
+            "goal": self._t(goal_ok * rc.goal),
+            "cross": self._t(np.broadcast_to(cross, (self.batch_size,)).copy()),
+        }
+        self.prev_accel = v.acceleration
+        self.active = advance_target(
+            v.odom_position, self.targets, self.n_targets, self.active, self.pcfg.waypoint_threshold
+        )
+
+        scanned = (self.steps + self.phase) % self.scan_every == 0
+        self._scan(scanned)
+        done_t = self._t(done, torch.bool)
+        terminal_depth = self._current_depth(done_t) if done.any() else None
+        self.speed_sum += v.velocity.norm(dim=-1)
+        episodes = self._episode_metrics(done, collision, out, truncated, reached, crossed)
+        partial = sum(terms.values())  # safety and clearance are added once D_t is known
+
+        if done.any():
+            self._reset_envs(done)
+            self._scan(done, reset=done)
+        obs = self._observe()
+        depth = obs.depth[:, 0]
+        if terminal_depth is not None:
+            depth = depth.clone()
+            depth[done_t] = terminal_depth
+        terms["safety"] = rewards.safety(depth, self.pcfg.sensing_radius)
+        terms["clearance"] = rewards.clearance(rc, depth)
+        reward = partial + terms["safety"] + terms["clearance"]
+        if episodes:
+            episodes["return"] = self.episode_return[done_t] + reward[done_t]
+        self.episode_return = torch.where(done_t, 0.0, self.episode_return + reward)
+        return StepResult(
+            obs,
+            reward,
+            done_t,
+            self._t(terminated, torch.bool),
+            self._t(truncated, torch.bool),
+            terms,
+            episodes,
+        )
+
+    # --------------------------------------------------------------------------- internals
+    def _crossings(
+        self, previous: np.ndarray, position: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Ring checkpoints passed this tick, [B,R] bool each (first, second).
+
+        A checkpoint (0.3 m before / after the ring plane, on its axis) counts as reached when
+        the UAV crosses its plane in the travel direction inside the aperture, which a fast UAV
+        cannot skip between ticks as it could a distance threshold.
+        """
+        wc = self.cfg.world
+        if wc.n_rings == 0:
+            empty = np.zeros((self.batch_size, 0), bool)
+            return empty, empty
+        centre, normal = self.world.ring_centre, self.world.ring_normal
+        lateral = np.stack((-normal[..., 1], normal[..., 0]), -1)
+        rel0 = previous[:, None] - centre
+        rel1 = position[:, None] - centre
+        s0 = (rel0 * normal).sum(-1)
+        s1 = (rel1 * normal).sum(-1)
+
+        def passed(offset: float) -> np.ndarray:
+            f = np.clip((offset - s0) / np.where(s1 == s0, 1.0, s1 - s0), 0.0, 1.0)[..., None]
+            at = rel0 + f * (rel1 - rel0)
+            inside = (np.abs((at[..., :2] * lateral).sum(-1)) < wc.ring_inner_half) & (
+                np.abs(at[..., 2]) < wc.ring_inner_half
+            )
+            return (s0 < offset) & (s1 >= offset) & inside
+
+        first = passed(-wc.checkpoint_offset) & (self.ring_stage == 0)
+        self.ring_stage[first] = 1
+        second = passed(wc.checkpoint_offset) & (self.ring_stage == 1)
+        self.ring_stage[second] = 2
+        return first, second
+
+    def _current_depth(self, envs: Tensor) -> Tensor:
+        """D_t [n,H,W] of the envs in ``envs``: their latest scan, seen from the current pose.
+
+        A one-frame perception pass over just these envs (D_t does not depend on older frames).
+        """
+        n = int(envs.sum())
+        one = dataclasses.replace(self.pcfg, history=1)
+        hist = ScanHistory(one, n, max_points=self.cfg.lidar.n_rays, device=self.device)
+        lidar = self.lidar
+        hist.push(
+            self._t(lidar.points)[envs],
+            self._t(lidar.valid, torch.bool)[envs],
+            self.scan_rotation[envs],
+            self.scan_position[envs],
+        )
+        v = self.vehicle
+        obs = observe(
+            one,
+            hist,
+            v.odom_position[envs],
+            v.velocity[envs],
+            v.acceleration[envs],
+            self.target[envs],
+            self.target_is_final[envs],
+        )
+        return obs.depth[:, 0]
+
+    def _episode_metrics(
+        self,
+        done: np.ndarray,
+        collision: np.ndarray,
+        out: np.ndarray,
+        truncated: np.ndarray,
+        reached: np.ndarray,
+        crossed: np.ndarray,
+    ) -> dict[str, Tensor]:
+        if not done.any():
+            return {}
+        ids = np.flatnonzero(done)
+        has_rings = self.cfg.world.n_rings > 0
+        values = {
+            "success": reached & ~collision & (crossed | (not has_rings)),
+            "collision": collision,
+            "out_of_bounds": out,
+            "timeout": truncated,
+            "reached_goal": reached,
+            "crossed": crossed & has_rings,
+        }
+        metrics = {k: self._t(values[k][ids], torch.bool) for k in METRICS}
+        metrics["env"] = self._t(ids, torch.long)
+        metrics["length"] = self._t(self.steps[ids], torch.long)
+        metrics["mean_speed"] = self.speed_sum[self._t(ids, torch.long)] / metrics["length"]
+        return metrics
+
+    # ---------------------------------------------------------------------- snapshot/restore
+    def snapshot(self) -> dict[str, Any]:
+        """A deep copy of everything that determines the future (world, vehicles, history,
+        episode bookkeeping, random generators): ``restore`` + the same actions replays it."""
+        return {
+            "world": self.world.snapshot(),
+            "gen": self.gen.get_state(),
+            "vehicle": _copy_state(self.vehicle),
+            "history": _copy_state(self.history),
+            "env": _copy_state(self),
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        self.world.restore(snap["world"])
+        self.gen.set_state(snap["gen"])
+        for obj, key in ((self.vehicle, "vehicle"), (self.history, "history"), (self, "env")):
+            for k, val in _copy_state_dict(snap[key]).items():
+                setattr(obj, k, val)
+
+
+_PLAIN = (Tensor, np.ndarray, int, float, Observation)
+
+
+def _copy_state(obj: object) -> dict[str, Any]:
+    return _copy_state_dict({k: v for k, v in vars(obj).items() if isinstance(v, _PLAIN)})
+
+
+def _copy_state_dict(state: dict[str, Any]) -> dict[str, Any]:
+    def copy(v: Any) -> Any:
+        if isinstance(v, Tensor):
+            return v.clone()
+        if isinstance(v, np.ndarray):
+            return v.copy()
+        if isinstance(v, Observation):
+            return Observation(*(x.clone() for x in v))
+        return v
+
+    return {k: copy(v) for k, v in state.items()}

@@ -1,0 +1,212 @@
+"""The batched environment: episode rules, rewards, determinism, snapshot/restore."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.perception import rotate_z
+from dnav_ros.sim import rewards
+from dnav_ros.sim.config import RewardConfig, SimConfig, WorldConfig, load_scenario
+from dnav_ros.sim.env import NavEnv, StepResult
+
+
+def toward_target(env: NavEnv) -> torch.Tensor:
+    """Full speed straight at the active target, as a normalised goal-aligned action."""
+    rel = rotate_z(env.target - env.vehicle.odom_position, -env.psi0)
+    return rel / rel.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+
+
+def run_until_done(env: NavEnv, policy: object, max_steps: int = 1500) -> list[StepResult]:
+    results = []
+    for _ in range(max_steps):
+        results.append(env.step(policy(env)))
+        if bool(results[-1].done.all()) or bool(results[-1].done.any() and env.batch_size == 1):
+            break
+    return results
+
+
+def test_scripted_straight_flight_in_empty_arena_reaches_goal() -> None:
+    env = NavEnv(load_scenario("empty"), batch_size=1, seed=3, device="cpu")
+    env.reset()
+    goal = env.goal.clone()
+    start = env.vehicle.position.clone()
+    results = run_until_done(env, toward_target)
+    last = results[-1]
+    assert bool(last.done[0]) and bool(last.terminated[0])
+    ep = last.episodes
+    assert ep["success"].tolist() == [True] and ep["collision"].tolist() == [False]
+    assert ep["reached_goal"].tolist() == [True] and not ep["timeout"].any()
+    assert last.terms["goal"][0].item() == pytest.approx(3.0)
+    # Mostly at full speed: length ~ distance / v_max (+ the 0.45 s lag spin-up).
+    dist = (goal - start).norm().item()
+    assert ep["length"][0].item() * 0.05 == pytest.approx(dist / 3.0, abs=1.5)
+    assert 2.5 < ep["mean_speed"][0].item() <= 3.0
+    # Progress reward ~ speed toward the target while far from it (eq. 9).
+    mid = results[len(results) // 2].terms["progress"][0].item()
+    assert mid == pytest.approx(3.0, abs=0.1)
+    # The returned observation is already the next episode's first.
+    assert not torch.equal(env.goal, goal)
+
+
+def test_scripted_flight_into_a_wall_collides() -> None:
+    cfg = dataclasses.replace(SimConfig(), world=WorldConfig(n_static=2))
+    env = NavEnv(cfg, batch_size=1, seed=4, device="cpu")
+    env.reset()
+    w = env.world
+    start, goal = w.start[0], w.goal[0]
+    mid = 0.5 * (start + goal)
+    yaw = math.atan2(goal[1] - start[1], goal[0] - start[0])
+    # A 0.4 m thick, 20 m wide, full-height wall across the path; the cylinder out of the way.
+    w.boxes[0, 0] = (mid[0], mid[1], 2.25, 0.2, 10.0, 2.25, math.cos(yaw), math.sin(yaw))
+    w.cylinders[0, 0] = (-50.0, -50.0, 0.0, 1.0, 0.3)
+    results = run_until_done(env, toward_target)
+    ep = results[-1].episodes
+    assert ep["collision"].tolist() == [True] and ep["success"].tolist() == [False]
+    # It stopped at the wall (the vehicle itself is already reset: use the episode length).
+    travelled = ep["length"][0].item() * 0.05 * 3.0
+    assert travelled < np.linalg.norm(mid - start) + 1.0
+    # The LiDAR saw the wall coming: R_c (eq. 11) fired before the collision.
+    assert min(r.terms["clearance"][0].item() for r in results) <= -3.0 + 1e-6
+
+
+def test_flying_away_leaves_the_arena_out_of_bounds() -> None:
+    env = NavEnv(load_scenario("empty"), batch_size=1, seed=5, device="cpu")
+    env.reset()
+    results = run_until_done(env, lambda e: -toward_target(e))
+    last = results[-1]
+    assert last.episodes["out_of_bounds"].tolist() == [True]
+    assert last.terms["out_of_bounds"][0].item() == -5.0
+    assert last.episodes["success"].tolist() == [False]
+
+
+def test_ring_crossing_rewards_checkpoints_and_gates_the_goal() -> None:
+    cfg = load_scenario("ring_crossing")
+    cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, n_static=0, n_linear=0))
+    env = NavEnv(cfg, batch_size=1, seed=6, device="cpu")
+    env.reset()
+    assert env.targets.shape[1] == 2 and not bool(env.target_is_final[0])
+    results = run_until_done(env, toward_target)
+    cross = [r.terms["cross"][0].item() for r in results]
+    assert sorted(c for c in cross if c) == [3.0, 10.0]
+    assert cross.index(3.0) < cross.index(10.0)
+    ep = results[-1].episodes
+    assert ep["crossed"].tolist() == [True] and ep["success"].tolist() == [True]
+    assert results[-1].terms["goal"][0].item() == 3.0
+    # The observation's way-goal flag c_t (last state entry) switched at the ring centre.
+    flags = [r.obs.state[0, -1].item() for r in results[:-1]]
+    assert flags[0] == 0.0 and flags[-1] == 1.0
+
+
+def test_goal_without_crossing_is_no_success_and_no_goal_reward() -> None:
+    cfg = load_scenario("ring_crossing")
+    cfg = dataclasses.replace(
+        cfg, way_goal=False, world=dataclasses.replace(cfg.world, n_static=0, n_linear=0)
+    )
+    env = NavEnv(cfg, batch_size=1, seed=6, device="cpu")
+    env.reset()
+    # Remove the ring's bars (keep its checkpoints) and fly around it: 3 m sideways first.
+    env.world.boxes[0, :, 2] = -50.0
+    side = torch.tensor([[0.0, 1.0, 0.0]])
+    for _ in range(25):
+        env.step(side)
+    results = run_until_done(env, toward_target)
+    ep = results[-1].episodes
+    assert ep["reached_goal"].tolist() == [True]
+    assert ep["crossed"].tolist() == [False] and ep["success"].tolist() == [False]
+    assert results[-1].terms["goal"][0].item() == 0.0
+    assert all(r.terms["cross"][0].item() == 0.0 for r in results)
+
+
+def test_horizon_truncates_and_auto_resets() -> None:
+    cfg = dataclasses.replace(load_scenario("empty"), horizon=5)
+    env = NavEnv(cfg, batch_size=3, seed=0, device="cpu")
+    env.reset()
+    hover = torch.zeros(3, 3)
+    for _ in range(4):
+        assert not env.step(hover).done.any()
+    r = env.step(hover)
+    assert r.done.all() and r.truncated.all() and not r.terminated.any()
+    assert r.episodes["timeout"].all() and r.episodes["env"].tolist() == [0, 1, 2]
+    assert (env.steps == 0).all()
+
+
+def _rollout(env: NavEnv, steps: int, seed: int) -> list[tuple[torch.Tensor, ...]]:
+    gen = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(steps):
+        r = env.step(torch.rand(env.batch_size, 3, generator=gen) * 2 - 1)
+        out.append((r.obs.depth, r.obs.state, r.reward, env.vehicle.position.clone()))
+    return out
+
+
+def test_same_seed_identical_episodes_and_snapshot_restore_replays() -> None:
+    cfg = load_scenario("complex_dynamic")
+    a = NavEnv(cfg, batch_size=3, seed=9, device="cpu")
+    b = NavEnv(cfg, batch_size=3, seed=9, device="cpu")
+    torch.testing.assert_close(a.reset().depth, b.reset().depth, rtol=0, atol=0)
+    ra, rb = _rollout(a, 25, 1), _rollout(b, 25, 1)
+    for x, y in zip(ra, rb, strict=True):
+        for u, v in zip(x, y, strict=True):
+            torch.testing.assert_close(u, v, rtol=0, atol=0)
+    c = NavEnv(cfg, batch_size=3, seed=10, device="cpu")
+    c.reset()
+    assert not torch.equal(_rollout(c, 1, 1)[0][3], ra[0][3])
+
+    snap = a.snapshot()
+    first = _rollout(a, 15, 2)
+    a.restore(snap)
+    again = _rollout(a, 15, 2)
+    for x, y in zip(first, again, strict=True):
+        for u, v in zip(x, y, strict=True):
+            torch.testing.assert_close(u, v, rtol=0, atol=0)
+
+
+def test_reward_terms_on_hand_made_states() -> None:
+    cfg = RewardConfig()
+    pos = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    target = torch.tensor([[10.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    vel = torch.tensor([[2.0, 1.0, 0.0], [2.0, 1.0, 0.0]])
+    r_v = rewards.progress(cfg, vel, pos, target)
+    torch.testing.assert_close(r_v, torch.tensor([2.0, 0.02]))  # eq. 9: x0.01 within 3 m
+
+    r_s = 5.0
+    open_space = torch.full((1, 6, 36), r_s)
+    walls = torch.full((1, 6, 36), 1.0)
+    assert rewards.safety(open_space, r_s).item() == 0.0
+    assert rewards.safety(walls, r_s).item() == pytest.approx(-4.0)  # eq. 10: -(r_s - mean D)
+
+    grid = torch.full((3, 6, 36), r_s)
+    grid[0, 2, 7], grid[1, 0, 0], grid[2, 5, 35] = 0.3, 0.6, 0.0
+    r_c = rewards.clearance(cfg, grid)
+    expected_zero = -3.0 * (math.exp(0.5) - 1.0) / (math.exp(0.2) - 1.0)
+    torch.testing.assert_close(r_c, torch.tensor([-3.0, 0.0, expected_zero]))  # eq. 11
+
+    v_t, v_1, v_2 = (
+        torch.tensor([[1.0, 0, 0]]),
+        torch.tensor([[0.0, 0, 0]]),
+        torch.tensor([[0.0, 3, 4]]),
+    )
+    a_t, a_1 = torch.tensor([[0.0, 0, 2]]), torch.tensor([[0.0, 0, 0]])
+    r_m = rewards.smoothness(cfg, v_t, v_1, v_2, a_t, a_1)
+    assert r_m.item() == pytest.approx(-cfg.lambda_v * (1 + 5) - cfg.lambda_a * 2)  # eq. 12
+
+    terms = {k: torch.tensor([float(i)]) for i, k in enumerate(rewards.TERMS)}
+    assert rewards.total(terms).item() == sum(range(len(rewards.TERMS)))
+
+
+def test_env_reward_is_the_sum_of_its_logged_terms_and_scans_are_staggered() -> None:
+    env = NavEnv(load_scenario("medium_dynamic"), batch_size=4, seed=2, device="cpu")
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(6):
+        r = env.step(torch.rand(4, 3, generator=gen) * 2 - 1)
+        torch.testing.assert_close(r.reward, rewards.total(r.terms))
+        assert set(r.terms) == set(rewards.TERMS)
+    assert env.scan_every == 2
+    due = (env.steps + env.phase) % env.scan_every == 0
+    assert 0 < due.sum() < 4  # half the envs scan each tick at 10 Hz

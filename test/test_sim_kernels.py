@@ -1,0 +1,192 @@
+"""Ray-primitive intersections and surface distances against closed forms; culling is exact."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.sim import kernels
+from dnav_ros.sim.config import LidarConfig, WorldConfig, load_scenario
+from dnav_ros.sim.lidar import Lidar, scan_pattern
+from dnav_ros.sim.vehicle import attitude
+from dnav_ros.sim.world import World
+
+
+def box(
+    cx: float, cy: float, cz: float, hx: float, hy: float, hz: float, yaw: float = 0.0
+) -> np.ndarray:
+    return np.array([[cx, cy, cz, hx, hy, hz, math.cos(yaw), math.sin(yaw)]])
+
+
+def unit(*v: float) -> tuple[float, float, float]:
+    n = math.sqrt(sum(x * x for x in v))
+    return tuple(x / n for x in v)
+
+
+def test_ray_box_axis_aligned_and_yawed() -> None:
+    assert kernels.ray_box(0, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(4.5)
+    # Yawed 45 deg: the near corner sits half a diagonal in front of the centre.
+    yawed = box(5, 0, 1, 0.5, 0.5, 0.5, math.pi / 4)
+    assert kernels.ray_box(0, 0, 1, 1, 0, 0, yawed, 0) == pytest.approx(5 - 0.5 * math.sqrt(2))
+    assert kernels.ray_box(0, 2, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
+    assert kernels.ray_box(0, 0, 1, -1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
+    # From inside: the exit point.
+    assert kernels.ray_box(5, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(0.5)
+    # Oblique: 3-4-5 triangle onto the face x = 3.
+    dx, dy, dz = unit(3, 4, 0)
+    assert kernels.ray_box(0, 0, 1, dx, dy, dz, box(3.5, 4, 1, 0.5, 2, 1), 0) == pytest.approx(5.0)
+
+
+def test_ray_cylinder_side_and_cap() -> None:
+    cyl = np.array([[3.0, 0.0, 0.0, 2.0, 0.5]])
+    assert kernels.ray_cylinder(0, 0, 1, 1, 0, 0, cyl, 0) == pytest.approx(2.5)
+    assert kernels.ray_cylinder(3, 0, 4, 0, 0, -1, cyl, 0) == pytest.approx(2.0)  # top cap
+    assert kernels.ray_cylinder(0, 0, 3, 1, 0, 0, cyl, 0) == math.inf  # passes above
+    assert kernels.ray_cylinder(0, 0.6, 1, 1, 0, 0, cyl, 0) == math.inf  # passes beside
+    # Tangent-offset chord: y = 0.3 -> enters at x = 3 - sqrt(0.25 - 0.09).
+    assert kernels.ray_cylinder(0, 0.3, 1, 1, 0, 0, cyl, 0) == pytest.approx(3 - 0.4)
+
+
+def test_ray_sphere() -> None:
+    ball = np.array([[4.0, 0.0, 0.0, 1.0]])
+    assert kernels.ray_sphere(0, 0, 0, 1, 0, 0, ball, 0) == pytest.approx(3.0)
+    assert kernels.ray_sphere(0, 1.01, 0, 1, 0, 0, ball, 0) == math.inf
+    assert kernels.ray_sphere(4, 0, 0, 0, 1, 0, ball, 0) == pytest.approx(1.0)
+
+
+def test_thin_wire_capsule_hit_by_aimed_ray() -> None:
+    wire = np.array([[2.0, -3.0, 1.0, 2.0, 3.0, 1.0, 0.02]])
+    assert kernels.ray_capsule(0, 0, 1, 1, 0, 0, wire, 0) == pytest.approx(1.98)
+    assert kernels.ray_capsule(0, 0, 1.05, 1, 0, 0, wire, 0) == math.inf  # 5 cm above a 2 cm wire
+    # Along the axis: the hemispherical end cap.
+    assert kernels.ray_capsule(2, -5, 1, 0, 1, 0, wire, 0) == pytest.approx(1.98)
+    # Slanted wire, aimed at its midpoint from 4 m away along the horizontal normal.
+    slanted = np.array([[5.0, -2.0, 0.0, 5.0, 2.0, 2.0, 0.015]])
+    t = kernels.ray_capsule(1, 0, 1, 1, 0, 0, slanted, 0)
+    # Distance to the axis along x is 4; the ray meets the tube where its distance is r:
+    # the axis direction is (0, 2, 1)/sqrt 5, the x axis is perpendicular, so t = 4 - r.
+    assert t == pytest.approx(4 - 0.015, abs=1e-9)
+
+
+def test_surface_distances_closed_form() -> None:
+    assert kernels.sdf(0, 0, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(1.5)
+    assert kernels.sdf(0, 2, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(-0.5)
+    assert kernels.sdf(0, 3, 1, 2, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(math.sqrt(0.75))
+    cyl = np.array([[0.0, 0.0, 0.0, 2.0, 0.5]])
+    assert kernels.sdf(1, 2, 0, 1, cyl, 0) == pytest.approx(1.5)
+    assert kernels.sdf(1, 0, 0, 3, cyl, 0) == pytest.approx(1.0)
+    assert kernels.sdf(2, 0, 0, 0, np.array([[3.0, 4.0, 0.0, 1.0]]), 0) == pytest.approx(4.0)
+    wire = np.array([[0.0, 0.0, 1.0, 4.0, 0.0, 1.0, 0.02]])
+    assert kernels.sdf(3, 2, 1, 1, wire, 0) == pytest.approx(1.0 - 0.02)
+    assert kernels.sdf(3, 6, 0, 1, wire, 0) == pytest.approx(2.0 - 0.02)
+
+    positions = np.array([[2.0, 0.0, 1.0], [10.0, 10.0, 0.2], [10.0, 10.0, 4.4]])
+    boxes = np.repeat(box(2.0, 1.0, 1.0, 0.5, 0.6, 0.5)[None], 3, 0)
+    empty = {c: np.zeros((3, 0, c)) for c in (5, 4, 7)}
+    out = np.zeros(3)
+    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], 4.5, out)
+    np.testing.assert_allclose(out, [0.4, 0.2, 0.1], atol=1e-12)  # box face, floor, ceiling
+
+
+def _cast(
+    world: World, origins: np.ndarray, dirs: np.ndarray, **kw: float
+) -> tuple[np.ndarray, np.ndarray]:
+    cfg = dataclasses.replace(LidarConfig(n_rays=len(dirs), range_noise_std=0.0), **kw)
+    b = len(origins)
+    points = np.zeros((b, len(dirs), 3), np.float32)
+    valid = np.zeros((b, len(dirs)), bool)
+    rot = np.repeat(np.eye(3)[None], b, 0)
+    kernels.cast_scans(
+        origins,
+        rot,
+        dirs,
+        np.ones(b, bool),
+        *world.arrays(),
+        world.cfg.size[2],
+        cfg.min_range,
+        cfg.max_range,
+        cfg.range_noise_std,
+        cfg.dropout,
+        np.uint64(1),
+        cfg.n_sectors,
+        points,
+        valid,
+    )
+    return points, valid
+
+
+def test_floor_and_ceiling_are_hit() -> None:
+    world = World(WorldConfig(n_static=0), 1, seed=0)
+    down, up = math.radians(-7), math.radians(52)
+    dirs = np.array(
+        [[math.cos(down), 0, math.sin(down)], [math.cos(up), 0, math.sin(up)], [1, 0, 0]]
+    )
+    points, valid = _cast(world, np.array([[20.0, 20.0, 1.0]]), dirs, max_range=20.0)
+    ranges = np.linalg.norm(points[0], axis=-1)
+    assert valid[0].tolist() == [True, True, False]  # the horizontal ray has nothing to hit
+    assert ranges[0] == pytest.approx(1.0 / math.sin(-down), rel=1e-6)
+    assert ranges[1] == pytest.approx(3.5 / math.sin(up), rel=1e-6)
+
+
+def test_ray_through_ring_hole_hits_nothing_and_bar_is_hit() -> None:
+    cfg = WorldConfig(n_static=0, n_rings=1)
+    world = World(cfg, 1, seed=3)
+    world.generate(np.array([0]))
+    centre, normal = world.ring_centre[0, 0], world.ring_normal[0, 0]
+    origin = centre - 2.0 * normal
+    a, w = cfg.ring_inner_half, cfg.ring_bar
+    to_bar = centre + np.array([0, 0, a + 0.5 * w]) - origin  # the top bar's centre line
+    dirs = np.stack((normal, to_bar / np.linalg.norm(to_bar)))
+    points, valid = _cast(world, origin[None], dirs)
+    assert not valid[0, 0]  # straight through the hole: no return within 10 m
+    assert valid[0, 1]
+    # It hits the bar's near face, half a bar depth before the ring plane.
+    hit = origin + points[0, 1]
+    assert np.dot(hit - centre, normal) == pytest.approx(-0.5 * w, abs=1e-5)
+
+
+@pytest.mark.parametrize("scenario", ["medium_dynamic", "complex_dynamic", "ring_crossing"])
+def test_culling_matches_brute_force(scenario: str) -> None:
+    """Range + azimuth culling, front-to-back early exit: same answer as testing everything."""
+    cfg = load_scenario(scenario)
+    b = 6
+    world = World(cfg.world, b, seed=5)
+    world.generate(np.arange(b))
+    world.advance(0.05, world.start, world.goal)  # balls in flight too
+    rng = np.random.default_rng(0)
+    origins = world.start + rng.uniform(0.2, 0.6, (b, 1)) * (world.goal - world.start)
+    # Tilted sensors (roll, pitch up to 25 deg) so world azimuth != body azimuth + yaw.
+    acc = torch.as_tensor(rng.uniform(-4.0, 4.0, (b, 3)), dtype=torch.float64)
+    rot = attitude(acc, torch.as_tensor(rng.uniform(-3, 3, b))).numpy()
+    dirs = scan_pattern(LidarConfig(n_rays=3000), 4)
+    out = {}
+    for sectors in (1, 64):
+        lidar = Lidar(
+            dataclasses.replace(cfg.lidar, n_rays=3000, range_noise_std=0.0, n_sectors=sectors),
+            b,
+            0,
+        )
+        kernels.cast_scans(
+            origins,
+            rot,
+            dirs,
+            np.ones(b, bool),
+            *world.arrays(),
+            cfg.world.size[2],
+            0.1,
+            10.0,
+            0.0,
+            0.0,
+            np.uint64(1),
+            sectors,
+            lidar.points,
+            lidar.valid,
+        )
+        out[sectors] = (lidar.points.copy(), lidar.valid.copy())
+    np.testing.assert_array_equal(out[1][1], out[64][1])
+    np.testing.assert_allclose(out[1][0], out[64][0], atol=1e-6)
+    assert out[64][1].mean() > 0.5

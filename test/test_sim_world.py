@@ -1,0 +1,203 @@
+"""World generation, obstacle motion, LiDAR model, vehicle model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.sim.config import LidarConfig, VehicleConfig, WorldConfig, load_scenario
+from dnav_ros.sim.lidar import Lidar, scan_pattern
+from dnav_ros.sim.vehicle import Vehicle, attitude
+from dnav_ros.sim.world import World
+
+
+def _edge(p: np.ndarray, size: tuple[float, float, float], inset: float) -> int:
+    for edge, (axis, value) in enumerate(
+        ((0, inset), (0, size[0] - inset), (1, inset), (1, size[1] - inset))
+    ):
+        if abs(p[axis] - value) < 1e-9:
+            return edge
+    raise AssertionError(f"{p} is on no edge")
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        "empty",
+        "dense_static",
+        "simple_dynamic",
+        "medium_dynamic",
+        "complex_dynamic",
+        "ring_crossing",
+    ],
+)
+def test_presets_start_and_goal_on_different_edges_clear_of_obstacles(scenario: str) -> None:
+    cfg = load_scenario(scenario)
+    b = 8
+    world = World(cfg.world, b, seed=11)
+    world.generate(np.arange(b))
+    wc = cfg.world
+    for e in range(b):
+        assert _edge(world.start[e], wc.size, wc.edge_inset) != _edge(
+            world.goal[e], wc.size, wc.edge_inset
+        )
+        for p in (world.start[e], world.goal[e]):
+            assert wc.height_range[0] <= p[2] <= wc.height_range[1]
+    assert (world.surface_distance(world.start) > cfg.collision_radius).all()
+    assert (world.surface_distance(world.goal) > cfg.collision_radius).all()
+    counts = {
+        "boxes": world.boxes.shape[1],
+        "cylinders": world.cylinders.shape[1],
+        "spheres": world.spheres.shape[1],
+        "wires": world.capsules.shape[1],
+    }
+    assert (
+        sum(counts.values())
+        == wc.n_static + wc.n_linear + wc.n_rotating + 4 * wc.n_rings + wc.n_balls + wc.n_wires
+    )
+    if wc.n_wires:
+        assert (world.capsules[..., 6] <= 0.02).all()
+
+
+def test_generation_is_seeded_per_env_and_episode() -> None:
+    cfg = load_scenario("medium_dynamic").world
+    a, b = World(cfg, 3, seed=4), World(cfg, 3, seed=4)
+    a.generate(np.arange(3))
+    b.generate(np.array([2, 0, 1]))  # order of generation does not matter
+    np.testing.assert_array_equal(a.boxes, b.boxes)
+    np.testing.assert_array_equal(a.capsules, b.capsules)
+    first = a.boxes.copy()
+    a.generate(np.array([0]))  # next episode of env 0: a new layout
+    assert not np.array_equal(first[0], a.boxes[0])
+    np.testing.assert_array_equal(first[1:], a.boxes[1:])
+    c = World(cfg, 3, seed=5)
+    c.generate(np.arange(3))
+    assert not np.array_equal(c.boxes, first)
+
+
+def test_dynamic_obstacles_move_rotate_and_balls_are_thrown_across_the_path() -> None:
+    cfg = dataclasses.replace(
+        WorldConfig(),
+        n_static=0,
+        n_linear=4,
+        n_rotating=2,
+        n_balls=1,
+        ball_wait=(0.0, 0.0),
+    )
+    world = World(cfg, 2, seed=1)
+    world.generate(np.arange(2))
+    lin = world.boxes[:, world._lin_boxes, :2].copy()
+    yaw_cos = world.boxes[:, world._rot_boxes, 6].copy()
+    uav = world.start.copy()
+    travelled_min = np.inf
+    for _ in range(20):  # 1 s
+        world.advance(0.05, uav, world.goal)
+        d = np.linalg.norm(world.spheres[:, 0, :3] - uav, axis=-1)
+        travelled_min = min(travelled_min, float(d.min()))
+    moved = np.linalg.norm(world.boxes[:, world._lin_boxes, :2] - lin, axis=-1)
+    assert ((moved > 0.3) & (moved < 1.0 + 1e-6)).all()  # 0.5-1.0 m/s for 1 s (or arrived)
+    assert not np.allclose(world.boxes[:, world._rot_boxes, 6], yaw_cos)
+    rows = world.boxes[:, world._rot_boxes]
+    np.testing.assert_allclose(rows[..., 6] ** 2 + rows[..., 7] ** 2, 1.0)
+    # The ball is in flight, aimed 1.5-4 m ahead of the UAV, so it passes close to the path.
+    assert (world.spheres[:, 0, 2] > 0).all()
+    speed = np.linalg.norm(world.ball_velocity[:, 0], axis=-1)
+    assert ((speed >= 4.0) & (speed <= 8.0)).all()
+    assert travelled_min < 4.5
+
+
+def test_moving_obstacle_points_move_between_scans() -> None:
+    cfg = dataclasses.replace(WorldConfig(), n_static=0, n_linear=2, dynamic_speed=(1.0, 1.0))
+    world = World(cfg, 1, seed=2)
+    world.generate(np.arange(1))
+    # Put the UAV 3 m from the mover (a box) and look at it.
+    centre = world.boxes[0, world._lin_boxes][0, :3].copy()
+    uav = np.array([[centre[0] - 3.0, centre[1], 1.5]])
+    rot = np.eye(3)[None]
+    lidar = Lidar(LidarConfig(n_rays=6000, range_noise_std=0.0), 1, seed=0)
+
+    def mover_points() -> np.ndarray:
+        points, valid = lidar.scan(world, uav, rot, np.ones(1, bool), frame=0)
+        p = points[0][valid[0]].astype(np.float64) + uav[0]
+        on = np.abs(p[:, 2] - 1.5) < 1.0
+        on &= np.linalg.norm(p[:, :2] - world.boxes[0, world._lin_boxes][0, :2], axis=-1) < 1.2
+        return p[on]
+
+    before = mover_points()
+    old = world.boxes[0, world._lin_boxes][0, :2].copy()
+    for _ in range(10):
+        world.advance(0.05, uav, world.goal)
+    shift = world.boxes[0, world._lin_boxes][0, :2] - old
+    after = mover_points()
+    assert len(before) > 20 and len(after) > 20
+    assert np.linalg.norm(shift) == pytest.approx(0.5, abs=1e-6)
+    # The same rays (same frame) now see the box shifted: the hit points follow the motion.
+    moved = np.linalg.norm(after[:, :2].mean(0) - before[:, :2].mean(0))
+    assert 0.2 < moved < 0.8
+
+
+def test_scan_pattern_non_repetitive_in_fov_and_noise_model() -> None:
+    cfg = LidarConfig(n_rays=2000)
+    a, b = scan_pattern(cfg, 0), scan_pattern(cfg, 1)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0)
+    el = np.degrees(np.arcsin(np.concatenate((a, b))[:, 2]))
+    assert el.min() >= -7.0 - 1e-9 and el.max() <= 52.0 + 1e-9
+    assert np.abs(a - b).max() > 0.5  # different rays frame to frame
+    az = np.degrees(np.arctan2(a[:, 1], a[:, 0]))
+    hist, _ = np.histogram(az, bins=12, range=(-180, 180))
+    assert hist.min() > 0.8 * hist.mean()  # the whole circle, evenly
+
+    # Range noise std and dropout, measured on ceiling returns in an empty arena.
+    world = World(WorldConfig(n_static=0), 1, seed=0)
+    uav, rot, every = np.array([[20.0, 20.0, 1.0]]), np.eye(3)[None], np.ones(1, bool)
+    clean = Lidar(LidarConfig(n_rays=20000, range_noise_std=0.0), 1, 0)
+    noisy = Lidar(LidarConfig(n_rays=20000, range_noise_std=0.05, dropout=0.2), 1, 0)
+    p0, v0 = (x.copy() for x in clean.scan(world, uav, rot, every, 3))
+    p1, v1 = noisy.scan(world, uav, rot, every, 3)
+    both = v0[0] & v1[0]
+    err = np.linalg.norm(p1[0][both], axis=1) - np.linalg.norm(p0[0][both], axis=1)
+    assert abs(err.mean()) < 0.005
+    assert err.std() == pytest.approx(0.05, rel=0.1)
+    assert v1[0][v0[0]].mean() == pytest.approx(0.8, abs=0.03)
+    r = np.linalg.norm(p0[0][v0[0]], axis=1)
+    assert r.min() >= 0.1 and r.max() < 10.0
+
+
+def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
+    gen = torch.Generator().manual_seed(0)
+    cfg = VehicleConfig(odom_noise_std=0.3)
+    v = Vehicle(cfg, 2000, torch.device("cpu"), gen)
+    every = torch.ones(2000, dtype=torch.bool)
+    v.reset(every, torch.tensor([5.0, 5.0, 1.0]).repeat(2000, 1), torch.zeros(2000))
+    command = torch.tensor([1.0, 0.0, 0.0]).repeat(2000, 1)
+    steps = round(cfg.tau_min / 0.05)
+    for _ in range(steps):
+        v.step(command, torch.zeros(2000), 0.05)
+    # Discrete lag: 1 - (1 - dt/tau)^n ~ 1 - 1/e after one time constant.
+    expected = 1 - (1 - 0.05 / cfg.tau_min) ** steps
+    assert v.velocity[0, 0].item() == pytest.approx(expected, rel=1e-5)
+    assert (v.odom_position - v.position).std().item() == pytest.approx(0.3, rel=0.05)
+    # Accelerating forward (+x while facing +x) pitches the nose down: body z tilts toward +x.
+    r = v.rotation[0]
+    assert r[0, 2].item() > 0.0 and abs(r[1, 2].item()) < 1e-6
+    torch.testing.assert_close(r @ r.T, torch.eye(3), atol=1e-5, rtol=0)
+    # The acceleration limit holds for a huge step in the command.
+    v.step(torch.tensor([-100.0, 0.0, 0.0]).repeat(2000, 1), torch.zeros(2000), 0.05)
+    assert v.acceleration.norm(dim=-1).max().item() <= cfg.max_accel + 1e-4
+    # Thrust direction is exactly a + g z: check a leftward + upward case.
+    acc = torch.tensor([[0.0, 2.0, 1.0]])
+    z_body = attitude(acc, torch.tensor([0.3]))[0, :, 2]
+    thrust = torch.tensor([0.0, 2.0, 1.0 + 9.81])
+    torch.testing.assert_close(z_body, thrust / thrust.norm(), atol=1e-6, rtol=0)
+
+
+def test_yaw_turns_toward_target_at_bounded_rate() -> None:
+    gen = torch.Generator().manual_seed(0)
+    v = Vehicle(VehicleConfig(max_yaw_rate=1.0), 1, torch.device("cpu"), gen)
+    v.reset(torch.ones(1, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1))
+    v.step(torch.zeros(1, 3), torch.tensor([math.pi / 2]), 0.05)
+    assert v.yaw.item() == pytest.approx(0.05)
