@@ -8,7 +8,10 @@ from collections.abc import Sequence
 
 def build_parser() -> argparse.ArgumentParser:
     from dnav_ros.eval import cli as eval_cli
+    from dnav_ros.nodes import cli as nodes_cli
     from dnav_ros.policy import cli as policy_cli
+    from dnav_ros.sim import cli as sim_cli
+    from dnav_ros.train import cli as train_cli
 
     parser = argparse.ArgumentParser(prog="dnav", description="D-Nav LiDAR navigation tools.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -17,6 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     eval_cli.register(sub, bench_sub)
     policy_cli.register(sub, bench_sub)
+    nodes_cli.register(sub, bench_sub)
+    train_cli.register(sub, bench_sub)
+    sim_cli.register(sub, bench_sub)
     return parser
 
 

@@ -1,0 +1,66 @@
+"""``dnav train``."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from dnav_ros.train.config import STAGES, TrainConfig
+
+
+def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    del bench_sub
+    p = sub.add_parser(
+        "train",
+        help="train the policy with PPO (stage base, then mission)",
+        description="Two-stage PPO (Sec. III.F). Runs for hours on a CPU: start it with nohup "
+        "and a log file; it checkpoints every --checkpoint-minutes and resumes with --resume.",
+    )
+    p.add_argument("--stage", choices=STAGES, default="base")
+    p.add_argument("--run", required=True, help="run directory (checkpoints, TensorBoard, log)")
+    p.add_argument("--config", help="YAML with TrainConfig fields (CLI flags override it)")
+    p.add_argument("--init", help="start from this dnav checkpoint (mission stage: the base run's)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run")
+    p.add_argument("--device", default=None, help="torch device (default: cuda if available)")
+    p.add_argument("--export", help="export the final policy here (.pt + sidecar + .onnx)")
+    for field in dataclasses.fields(TrainConfig):
+        if field.name == "stage":
+            continue
+        p.add_argument(
+            "--" + field.name.replace("_", "-"), type=type(field.default), default=None,
+            help=f"default {field.default!r}",
+        )
+    p.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from dnav_ros.config import from_dict
+    from dnav_ros.train.trainer import train
+
+    values: dict = {}
+    if args.config:
+        import yaml
+
+        values.update(yaml.safe_load(Path(args.config).read_text()) or {})
+    values["stage"] = args.stage
+    for field in dataclasses.fields(TrainConfig):
+        given = getattr(args, field.name, None) if field.name != "stage" else None
+        if given is not None:
+            values[field.name] = given
+    tcfg = from_dict(TrainConfig, values)
+    checkpoint = train(
+        tcfg,
+        Path(args.run),
+        init=Path(args.init) if args.init else None,
+        resume=args.resume,
+        device=args.device,
+    )
+    if args.export:
+        from dnav_ros.policy import export_policy, load_checkpoint
+
+        network, pcfg, ncfg, extra = load_checkpoint(checkpoint)
+        export_policy(network, pcfg, ncfg, args.export, metadata={"checkpoint": str(checkpoint),
+                                                                   **extra})
+        print(f"[dnav train] exported {args.export}")
+    return 0

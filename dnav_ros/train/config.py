@@ -1,0 +1,46 @@
+"""Training parameters. Defaults: the paper (lr 5e-4, v_max 3 m/s, 1,500-step horizon in the
+scenario) and the public D-NAV/NavRL PPO settings (REFERENCE.md section 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+STAGES = ("base", "mission")
+STAGE_SCENARIO = {"base": "medium_dynamic", "mission": "ring_crossing"}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active)
+    scenario: str = ""  # empty: the stage's scenario (medium_dynamic / ring_crossing)
+    envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
+    timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
+    seed: int = 1  # training worlds; evaluation uses seeds >= EVAL_SEED_BASE
+    rollouts: int = 32  # frames per rollout (NavRL)
+    learning_epochs: int = 4
+    mini_batches: int = 16
+    learning_rate: float = 5e-4  # paper
+    kl_target: float = 0.01  # KL-adaptive learning rate
+    discount_factor: float = 0.99
+    gae_lambda: float = 0.95
+    ratio_clip: float = 0.1
+    value_clip: float = 0.1
+    entropy_loss_scale: float = 1e-3
+    value_loss_scale: float = 1.0
+    grad_norm_clip: float = 5.0
+    checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
+    log_seconds: float = 30.0  # period of the progress log line
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise ValueError(f"TrainConfig.stage must be one of {STAGES}, not {self.stage!r}")
+        if self.envs * self.rollouts % self.mini_batches:
+            raise ValueError("envs * rollouts must be divisible by mini_batches")
+
+    @property
+    def scenario_name(self) -> str:
+        return self.scenario or STAGE_SCENARIO[self.stage]
+
+
+# Evaluation worlds are drawn from seeds no training run uses (training seeds stay below this).
+EVAL_SEED_BASE = 1_000_000

@@ -1,0 +1,146 @@
+"""The two pieces skrl needs: the simulator as an skrl env and the D-Nav network as its model."""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from skrl.envs.wrappers.torch.base import Wrapper
+from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
+from torch import Tensor
+
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.network import DNavNetwork
+from dnav_ros.sim.env import NavEnv
+from dnav_ros.train.layout import ObservationLayout
+
+
+class EpisodeStats:
+    """Rolling outcome of the last finished episodes, for the log line and TensorBoard."""
+
+    def __init__(self, window: int = 200) -> None:
+        self.returns: deque[float] = deque(maxlen=window)
+        self.success: deque[float] = deque(maxlen=window)
+        self.collision: deque[float] = deque(maxlen=window)
+        self.episodes = 0
+
+    def add(self, episodes: dict[str, Tensor]) -> None:
+        self.returns.extend(episodes["return"].tolist())
+        self.success.extend(episodes["success"].float().tolist())
+        self.collision.extend(episodes["collision"].float().tolist())
+        self.episodes += len(episodes["return"])
+
+    def summary(self) -> dict[str, float]:
+        def mean(values: deque[float]) -> float:
+            return float(np.mean(values)) if values else float("nan")
+
+        return {
+            "episodes": self.episodes,
+            "mean_return": mean(self.returns),
+            "success_rate": mean(self.success),
+            "collision_rate": mean(self.collision),
+        }
+
+
+class SkrlNavEnv(Wrapper):
+    """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
+
+    def __init__(self, env: NavEnv) -> None:
+        super().__init__(env)
+        self.layout = ObservationLayout(env.pcfg)
+        self._observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,))
+        self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (3,))
+        self.stats = EpisodeStats()
+
+    @property
+    def num_envs(self) -> int:
+        return self._env.batch_size
+
+    @property
+    def observation_space(self) -> gymnasium.Space:
+        return self._observation_space
+
+    @property
+    def action_space(self) -> gymnasium.Space:
+        return self._action_space
+
+    def reset(self) -> tuple[Tensor, dict[str, Any]]:
+        return self.layout.pack(self._env.reset()), {}
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        result = self._env.step(actions)
+        info: dict[str, Any] = {}
+        if result.episodes:
+            self.stats.add(result.episodes)
+            # Averaged by skrl over its write interval: TensorBoard curves of outcome rates.
+            info["episode"] = {
+                "Episode / success rate": result.episodes["success"].float().mean(),
+                "Episode / collision rate": result.episodes["collision"].float().mean(),
+                "Episode / return": result.episodes["return"].mean(),
+            }
+        info.setdefault("episode", {}).update(
+            {f"Reward / {name}": term.mean() for name, term in result.terms.items()}
+        )
+        return (
+            self.layout.pack(result.obs),
+            result.reward[:, None],
+            result.terminated[:, None],
+            result.truncated[:, None],
+            info,
+        )
+
+    def state(self) -> None:
+        return None
+
+    def render(self, *args: Any, **kwargs: Any) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
+
+
+class PolicyValueModel(GaussianMixin, DeterministicMixin, Model):
+    """DNavNetwork as one skrl model with two roles: Gaussian policy and deterministic value.
+
+    The trunk is shared, as in D-NAV; the value pass reuses the policy pass's output when skrl
+    asks for both on the same observations (it does, in every act and update step).
+    """
+
+    def __init__(
+        self,
+        observation_space: gymnasium.Space,
+        action_space: gymnasium.Space,
+        device: torch.device,
+        pcfg: PerceptionConfig,
+        ncfg: NetworkConfig,
+    ) -> None:
+        Model.__init__(
+            self, observation_space=observation_space, action_space=action_space, device=device
+        )
+        GaussianMixin.__init__(self, clip_actions=True, role="policy")
+        DeterministicMixin.__init__(self, clip_actions=False, role="value")
+        self.network = DNavNetwork(pcfg, ncfg)
+        self.layout = ObservationLayout(pcfg)
+        self._cached: tuple[Tensor, Tensor] | None = None
+
+    def act(self, inputs: dict[str, Any], *, role: str = "") -> tuple[Tensor, dict[str, Any]]:
+        if role == "policy":
+            return GaussianMixin.act(self, inputs, role=role)
+        return DeterministicMixin.act(self, inputs, role=role)
+
+    def compute(self, inputs: dict[str, Any], role: str = "") -> tuple[Tensor, dict[str, Any]]:
+        observations = inputs["observations"]
+        if role == "policy":
+            mean, value = self.network(*self.layout.unpack(observations))
+            self._cached = (observations, value)
+            return mean, {"log_std": self.network.log_std}
+        if self._cached is not None and self._cached[0] is observations:
+            value = self._cached[1]
+        else:
+            _, value = self.network(*self.layout.unpack(observations))
+        self._cached = None
+        return value, {}

@@ -1,0 +1,200 @@
+"""``dnav train``: the two-stage PPO procedure of Sec. III.F on the vectorised simulator.
+
+skrl does the PPO (GAE, clipped surrogate, value normalisation, KL-adaptive learning rate,
+TensorBoard). This module wires it to the simulator and adds what a long CPU run needs: a
+wall-clock checkpoint every few minutes in the dnav checkpoint format (exportable at any time),
+an skrl agent checkpoint for ``--resume``, and a one-line progress log.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+from skrl.agents.torch import ExperimentCfg
+from skrl.agents.torch.ppo import PPO, PPO_CFG
+from skrl.memories.torch import RandomMemory
+from skrl.resources.preprocessors.torch import RunningStandardScaler
+from skrl.resources.schedulers.torch import KLAdaptiveLR
+from skrl.trainers.torch import SequentialTrainer, SequentialTrainerCfg
+
+from dnav_ros.config import to_dict
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.export import load_checkpoint, save_checkpoint
+from dnav_ros.sim.config import load_scenario
+from dnav_ros.sim.env import NavEnv
+from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.skrl_adapter import PolicyValueModel, SkrlNavEnv
+
+CHECKPOINT = "checkpoint.pt"  # dnav-checkpoint/1: weights + configs, exportable
+AGENT_STATE = "agent.pt"  # skrl agent (optimizer, preprocessors) for --resume
+PROGRESS = "progress.jsonl"  # one JSON line per log period: the training curve
+
+
+class DNavPPO(PPO):
+    """skrl's PPO plus wall-clock checkpoints and a progress line (no change to the algorithm)."""
+
+    def setup_run(
+        self,
+        run: Path,
+        tcfg: TrainConfig,
+        pcfg: PerceptionConfig,
+        ncfg: NetworkConfig,
+        env: SkrlNavEnv,
+        start_step: int,
+    ) -> None:
+        self.run, self.tcfg, self.pcfg, self.ncfg, self.env = run, tcfg, pcfg, ncfg, env
+        self.start_step = start_step
+        self.started = self.last_log = self.last_checkpoint = time.monotonic()
+        self.logged_step = 0
+
+    def post_interaction(self, *, timestep: int, timesteps: int) -> None:
+        super().post_interaction(timestep=timestep, timesteps=timesteps)
+        now = time.monotonic()
+        if now - self.last_log >= self.tcfg.log_seconds or timestep == timesteps - 1:
+            self.log_progress(timestep, now)
+        if now - self.last_checkpoint >= 60 * self.tcfg.checkpoint_minutes:
+            self.save_run(timestep)
+
+    def log_progress(self, timestep: int, now: float) -> None:
+        env_steps = (timestep + 1) * self.env.num_envs
+        rate = (timestep - self.logged_step) * self.env.num_envs / max(now - self.last_log, 1e-9)
+        line = {
+            "step": self.start_step + timestep + 1,
+            "env_steps": (self.start_step + timestep + 1) * self.env.num_envs,
+            "env_steps_per_s": round(rate, 1),
+            "elapsed_s": round(now - self.started, 1),
+            "lr": self.scheduler.get_last_lr()[0] if self.scheduler else self.tcfg.learning_rate,
+            **self.env.stats.summary(),
+        }
+        with open(self.run / PROGRESS, "a") as fh:
+            fh.write(json.dumps(line) + "\n")
+        print(
+            f"[dnav train] step {line['step']:>7}  env-steps {env_steps:>9}  "
+            f"{line['env_steps_per_s']:>7.0f} steps/s  episodes {line['episodes']:>5}  "
+            f"return {line['mean_return']:7.2f}  success {line['success_rate']:.2f}  "
+            f"collision {line['collision_rate']:.2f}",
+            flush=True,
+        )
+        self.last_log, self.logged_step = now, timestep
+
+    def save_run(self, timestep: int) -> None:
+        network = self.policy.network
+        save_checkpoint(
+            self.run / CHECKPOINT,
+            network,
+            self.pcfg,
+            self.ncfg,
+            {
+                "step": self.start_step + timestep + 1,
+                "train": to_dict(self.tcfg),
+                **self.env.stats.summary(),
+            },
+        )
+        self.save(str(self.run / AGENT_STATE))
+        self.last_checkpoint = time.monotonic()
+
+
+def build(
+    tcfg: TrainConfig,
+    run: Path,
+    pcfg: PerceptionConfig | None = None,
+    ncfg: NetworkConfig | None = None,
+    device: str | None = None,
+) -> tuple[DNavPPO, SkrlNavEnv, SequentialTrainerCfg, PerceptionConfig, NetworkConfig]:
+    sim = load_scenario(tcfg.scenario_name)
+    if tcfg.stage == "mission":
+        # Eq. 14: R_func = R_base + R_cross, R_g only after the crossing; way-goal targets on.
+        sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
+    pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
+    ncfg = ncfg or NetworkConfig()
+    env = SkrlNavEnv(NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=tcfg.seed, device=device))
+    torch.manual_seed(tcfg.seed)
+    model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
+    cfg = PPO_CFG(
+        rollouts=tcfg.rollouts,
+        learning_epochs=tcfg.learning_epochs,
+        mini_batches=tcfg.mini_batches,
+        discount_factor=tcfg.discount_factor,
+        gae_lambda=tcfg.gae_lambda,
+        learning_rate=tcfg.learning_rate,
+        learning_rate_scheduler=KLAdaptiveLR,
+        learning_rate_scheduler_kwargs={"kl_threshold": tcfg.kl_target},
+        value_preprocessor=RunningStandardScaler,
+        value_preprocessor_kwargs={"size": 1, "device": env.device},
+        grad_norm_clip=tcfg.grad_norm_clip,
+        ratio_clip=tcfg.ratio_clip,
+        value_clip=tcfg.value_clip,
+        entropy_loss_scale=tcfg.entropy_loss_scale,
+        value_loss_scale=tcfg.value_loss_scale,
+        time_limit_bootstrap=True,  # the 1,500-step horizon is a truncation, not a failure
+        experiment=ExperimentCfg(
+            directory=str(run.parent),
+            experiment_name=run.name,
+            write_interval=max(1, tcfg.rollouts),
+            checkpoint_interval=0,  # ours are wall-clock based (DNavPPO.save_run)
+        ),
+    )
+    memory = RandomMemory(memory_size=tcfg.rollouts, num_envs=tcfg.envs, device=env.device)
+    agent = DNavPPO(
+        models={"policy": model, "value": model},
+        memory=memory,
+        observation_space=env.observation_space,
+        action_space=env.action_space,
+        device=env.device,
+        cfg=cfg,
+    )
+    trainer_cfg = SequentialTrainerCfg(
+        timesteps=tcfg.timesteps,
+        headless=True,
+        disable_progressbar=True,  # our log line carries steps/s, return and success instead
+        close_environment_at_exit=False,  # the env holds no resources; no atexit logging
+    )
+    return agent, env, trainer_cfg, pcfg, ncfg
+
+
+def train(
+    tcfg: TrainConfig,
+    run: Path,
+    *,
+    init: Path | None = None,
+    resume: bool = False,
+    device: str | None = None,
+) -> Path:
+    """Train into ``run/``; returns the final dnav checkpoint path.
+
+    ``init``: start from another run's checkpoint (stage 2 from stage 1); its perception and
+    network configurations are adopted. ``resume``: continue ``run/`` where it stopped.
+    """
+    run.mkdir(parents=True, exist_ok=True)
+    pcfg = ncfg = None
+    start_step = 0
+    source = run / CHECKPOINT if resume else init
+    if source is not None:
+        network, pcfg, ncfg, extra = load_checkpoint(source)
+        start_step = int(extra.get("step", 0)) if resume else 0
+    agent, env, trainer_cfg, pcfg, ncfg = build(tcfg, run, pcfg, ncfg, device)
+    if source is not None:
+        agent.policy.network.load_state_dict(network.state_dict())
+    if resume:
+        agent.load(str(run / AGENT_STATE))
+    remaining = max(0, tcfg.timesteps - start_step)
+    trainer_cfg = replace(trainer_cfg, timesteps=remaining)
+    agent.setup_run(run, tcfg, pcfg, ncfg, env, start_step)
+    (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
+    print(
+        f"[dnav train] stage {tcfg.stage}, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
+        f"{remaining} steps ({remaining * tcfg.envs} env-steps) -> {run}",
+        flush=True,
+    )
+    trainer = SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg)
+    try:
+        trainer.train()
+    finally:
+        agent.save_run(max(0, remaining - 1))
+    return run / CHECKPOINT
+

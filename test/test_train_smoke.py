@@ -1,0 +1,70 @@
+"""A few PPO iterations on 4 envs: finite losses, a checkpoint that round-trips and exports."""
+
+import json
+import math
+
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from dnav_ros.policy import load_checkpoint, load_policy
+from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.layout import ObservationLayout
+from dnav_ros.train.trainer import AGENT_STATE, CHECKPOINT, PROGRESS, build, train
+
+
+def test_layout_pack_unpack_round_trip():
+    from dnav_ros.perception import PerceptionConfig
+    from dnav_ros.policy.export import example_inputs
+
+    cfg = PerceptionConfig()
+    layout = ObservationLayout(cfg)
+    depth, points, mask, state = example_inputs(cfg, batch=3)
+
+    class Obs:  # the four fields pack() reads
+        pass
+
+    obs = Obs()
+    obs.depth, obs.points, obs.point_mask, obs.state = depth, points, mask, state
+    flat = layout.pack(obs)
+    assert flat.shape == (3, layout.size)
+    for a, b in zip(layout.unpack(flat), (depth, points, mask, state), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_smoke_training_run(tmp_path):
+    tcfg = TrainConfig(
+        scenario="empty", envs=4, timesteps=48, rollouts=16, mini_batches=4, log_seconds=0.0
+    )
+    run = tmp_path / "run"
+    checkpoint = train(tcfg, run)
+    lines = [json.loads(x) for x in (run / PROGRESS).read_text().splitlines()]
+    assert lines and lines[-1]["step"] == 48
+    assert (run / AGENT_STATE).exists()
+
+    network, pcfg, ncfg, extra = load_checkpoint(checkpoint)
+    assert extra["step"] == 48 and extra["train"]["envs"] == 4
+    assert all(torch.isfinite(p).all() for p in network.parameters())
+    # The update really ran: weights moved away from a fresh build with the same seed.
+    agent, *_ = build(tcfg, tmp_path / "fresh")
+    fresh = agent.policy.network.state_dict()
+    assert any(not torch.equal(v, fresh[k]) for k, v in network.state_dict().items())
+    # ... and its losses, as logged to TensorBoard, are finite.
+    events = EventAccumulator(str(run))
+    events.Reload()
+    loss_tags = [t for t in events.Tags()["scalars"] if t.startswith("Loss")]
+    assert {"Loss / Policy loss", "Loss / Value loss"} <= set(loss_tags)
+    values = [e.value for tag in loss_tags for e in events.Scalars(tag)]
+    assert values and all(math.isfinite(v) for v in values)
+
+    # Resume continues from the saved step, then the result exports and loads.
+    tcfg2 = TrainConfig(
+        scenario="empty", envs=4, timesteps=64, rollouts=16, mini_batches=4, log_seconds=0.0
+    )
+    train(tcfg2, run, resume=True)
+    _, _, _, extra = load_checkpoint(run / CHECKPOINT)
+    assert extra["step"] == 64
+
+    from dnav_ros.policy import export_policy
+
+    export_policy(network, pcfg, ncfg, tmp_path / "m.pt", onnx=False)
+    assert load_policy(tmp_path / "m.pt", pcfg).module is not None
