@@ -1,0 +1,377 @@
+"""The navigator's logic without ROS: inputs in, one velocity command per tick out.
+
+``NavigatorCore`` owns the scan history, the motion estimator, the target list and the policy,
+and decides each tick whether to fly or to hold still (and says why). Every method takes the
+current time as an argument, so tests drive it with a fake clock; the ROS node
+(:mod:`dnav_ros.nodes.navigator`) only converts messages and publishes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from dnav_ros.nodes.odometry import MotionEstimator
+from dnav_ros.nodes.params import field
+from dnav_ros.perception import (
+    Observation,
+    ScanHistory,
+    action_to_velocity,
+    advance_target,
+    euler_to_matrix,
+    observe,
+    quaternion_to_matrix,
+)
+from dnav_ros.policy import LoadedPolicy, ModelMismatchError
+
+TICK_SOURCES = ("timer", "odom")
+
+
+@dataclass(frozen=True)
+class NavigatorConfig:
+    """Parameters of the navigator node (``config/navigator.yaml`` repeats these defaults)."""
+
+    model: str = field(
+        "builtin:dnav_base", "TorchScript policy: a .pt path (its .json sidecar next to it) or "
+        "builtin:NAME for a model shipped in dnav_ros/models")
+    rate_hz: float = field(20.0, "Hz, control rate: one perception + policy tick per period")
+    max_speed: float = field(
+        3.0, "m/s, v_max; must equal the model's perception max_speed (the action scale and the "
+        "state entry it was trained with), else the node refuses to start")
+    stale_timeout: float = field(
+        0.3, "s, a cloud or odometry older than this stops the vehicle (zero velocity)")
+    goal_tolerance: float = field(
+        0.5, "m, the final goal counts as reached within this distance; then zero velocity")
+    lidar_extrinsic: tuple[float, ...] = field(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "LiDAR pose in the body frame: x, y, z (m), roll, pitch, "
+        "yaw (rad); applied to clouds whose frame_id is lidar_frame")
+    lidar_frame: str = field(
+        "livox_frame", "cloud frame_id meaning the LiDAR frame (lidar_extrinsic is applied)")
+    body_frame: str = field(
+        "body", "cloud frame_id meaning the body frame (FAST-LIO /cloud_registered_body); a "
+        "cloud in the odometry frame (FAST-LIO /cloud_registered) is taken as world-frame")
+    tick_source: str = field(
+        "timer", "'timer': tick every 1/rate_hz (and at once when a cloud arrives, see "
+        "tick_on_cloud); 'odom': tick on every odometry message (lock-step simulation), with the "
+        "timer only as a watchdog")
+    tick_on_cloud: bool = field(
+        True, "timer mode: tick as soon as a new cloud is in the history and restart the timer "
+        "from there, so a cloud waits for perception only, not for the timer phase")
+    pose_wait: float = field(
+        0.1, "s, how long a cloud waits for odometry with its stamp before the latest pose is used")
+    velocity_tau: float = field(0.1, "s, low-pass time constant of the velocity estimate")
+    accel_tau: float = field(0.2, "s, low-pass time constant of the acceleration estimate")
+    threads: int = field(1, "torch intra-op threads for perception and policy")
+    warn_period: float = field(2.0, "s, minimum period of repeated warnings")
+
+    def __post_init__(self) -> None:
+        checks = {
+            "rate_hz": self.rate_hz > 0,
+            "max_speed": self.max_speed > 0,
+            "stale_timeout": self.stale_timeout > 0,
+            "goal_tolerance": self.goal_tolerance > 0,
+            "lidar_extrinsic": len(self.lidar_extrinsic) == 6
+            and all(math.isfinite(v) for v in self.lidar_extrinsic),
+            "tick_source": self.tick_source in TICK_SOURCES,
+            "pose_wait": self.pose_wait >= 0,
+            "velocity_tau": self.velocity_tau >= 0,
+            "accel_tau": self.accel_tau >= 0,
+            "threads": self.threads >= 1,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"NavigatorConfig: invalid {bad} in {self}")
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def check_model(cfg: NavigatorConfig, policy: LoadedPolicy) -> None:
+    """Refuse a model whose sidecar disagrees with the node's parameters, naming the parameter.
+
+    max_speed is rejected rather than rescaled: the network was trained to output actions in
+    units of its own v_max and sees v_max in its state vector, so flying it at another speed is a
+    different, untested policy.
+    """
+    trained = policy.perception.max_speed
+    if trained != cfg.max_speed:
+        raise ModelMismatchError(
+            f"parameter max_speed={cfg.max_speed} differs from the model's perception max_speed="
+            f"{trained} ({policy.path}); set max_speed: {trained} or use a model trained for "
+            f"{cfg.max_speed} m/s"
+        )
+
+
+class CloudFrame:
+    """Which frame a cloud is in, and the transform that makes it pushable to ScanHistory."""
+
+    def __init__(self, cfg: NavigatorConfig) -> None:
+        x, y, z, roll, pitch, yaw = cfg.lidar_extrinsic
+        angles = torch.tensor([roll, pitch, yaw], dtype=torch.float32)
+        self.rotation = euler_to_matrix(angles[0], angles[1], angles[2])  # lidar -> body
+        self.translation = torch.tensor([x, y, z], dtype=torch.float32)
+        self.identity = bool(np.allclose(cfg.lidar_extrinsic, 0.0))
+        self.lidar_frame, self.body_frame = cfg.lidar_frame, cfg.body_frame
+
+    def kind(self, frame_id: str, odom_frame: str | None) -> str | None:
+        """'world', 'lidar' or 'body'; None for a frame the node does not know."""
+        if odom_frame is not None and frame_id == odom_frame:
+            return "world"
+        if frame_id == self.lidar_frame:
+            return "lidar"
+        if frame_id in (self.body_frame, ""):
+            return "body"
+        return None
+
+    def to_body(self, points: torch.Tensor, kind: str) -> torch.Tensor:
+        if kind == "lidar" and not self.identity:
+            return points @ self.rotation.T + self.translation
+        return points
+
+
+class Pose(NamedTuple):
+    stamp: float
+    position: np.ndarray  # [3] world ENU
+    rotation: torch.Tensor  # [3,3] body -> world
+
+
+class PendingCloud(NamedTuple):
+    received: float
+    stamp: float
+    kind: str
+    points: torch.Tensor  # [N,3] body frame, or world frame for kind 'world'
+
+
+class TickResult(NamedTuple):
+    """One tick's command and everything ``~/status`` reports."""
+
+    velocity: np.ndarray  # [3] world ENU, m/s
+    state: str  # navigating | no_goal | goal_reached | no_odometry | ... (see NavigatorCore.tick)
+    reason: str  # human-readable detail
+    latency_ms: dict[str, float]
+    cloud_age: float | None
+    odom_age: float | None
+    active: int  # index of the active target, -1 without targets
+    n_targets: int
+    position: np.ndarray | None
+    obs: Observation | None  # only when the policy ran
+
+
+class NavigatorCore:
+    """Inputs (cloud, odometry, targets) -> one velocity command per :meth:`tick`."""
+
+    def __init__(self, cfg: NavigatorConfig, policy: LoadedPolicy) -> None:
+        check_model(cfg, policy)
+        self.cfg = cfg
+        self.policy = policy
+        self.pcfg = policy.perception
+        self.frames = CloudFrame(cfg)
+        self.history = ScanHistory(self.pcfg)
+        self.motion = MotionEstimator(cfg.velocity_tau, cfg.accel_tau, max_gap=cfg.stale_timeout)
+        self.poses: deque[Pose] = deque(maxlen=256)
+        self.odom_frame: str | None = None
+        self.odom_received: float | None = None
+        self.cloud_received: float | None = None
+        self.pending: PendingCloud | None = None
+        self.targets: np.ndarray | None = None  # [M,3]: waypoints then the final goal
+        self.active = 0
+        self.reached = False
+        self.push_ms = 0.0
+
+    # ------------------------------------------------------------------------------ inputs
+    def reset_inputs(self) -> None:
+        """Forget all sensor state (a clock jump back: bag loop, simulator restart)."""
+        self.history = ScanHistory(self.pcfg)
+        self.motion.reset()
+        self.poses.clear()
+        self.odom_received = self.cloud_received = None
+        self.pending = None
+
+    def on_odom(
+        self,
+        now: float,
+        stamp: float,
+        frame_id: str,
+        position: np.ndarray,
+        quaternion_xyzw: np.ndarray,
+        twist_world: np.ndarray | None = None,
+    ) -> bool:
+        """One odometry message. Returns True when it completed a pending cloud (now pushed)."""
+        values = np.concatenate((position, quaternion_xyzw))
+        if not np.isfinite(values).all() or np.linalg.norm(quaternion_xyzw) < 1e-6:
+            raise ValueError(f"odometry with a non-finite pose or zero quaternion: {values}")
+        if self.odom_received is not None and now < self.odom_received:
+            self.reset_inputs()
+        rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
+        self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
+        self.motion.update(stamp, position, twist_world)
+        self.odom_frame, self.odom_received = frame_id, now
+        if self.pending is not None and stamp >= self.pending.stamp - 1e-4:
+            self._push(self.pending)
+            return True
+        return False
+
+    def on_cloud(self, now: float, stamp: float, frame_id: str, points: np.ndarray) -> bool:
+        """One decoded cloud [N,3] float32 (NaN already dropped). Returns True when pushed; a
+        cloud newer than the newest odometry waits (up to ``pose_wait``) for its pose."""
+        kind = self.frames.kind(frame_id, self.odom_frame)
+        if kind is None:
+            raise ValueError(
+                f"cloud frame_id {frame_id!r} is neither the odometry frame {self.odom_frame!r}, "
+                f"lidar_frame {self.cfg.lidar_frame!r} nor body_frame {self.cfg.body_frame!r}"
+            )
+        t0 = time.perf_counter()
+        tensor = torch.from_numpy(np.ascontiguousarray(points, np.float32))
+        cloud = PendingCloud(now, stamp, kind, self.frames.to_body(tensor, kind))
+        self.push_ms = (time.perf_counter() - t0) * 1e3
+        if self.poses and self.poses[-1].stamp >= stamp - 1e-4:
+            self._push(cloud)
+            return True
+        self.pending = cloud  # a newer cloud replaces an older one still waiting
+        return False
+
+    def _push(self, cloud: PendingCloud) -> None:
+        t0 = time.perf_counter()
+        pose = min(self.poses, key=lambda p: abs(p.stamp - cloud.stamp))
+        position = torch.as_tensor(pose.position, dtype=torch.float32)
+        if cloud.kind == "world":  # already levelled: only the origin moves to the UAV
+            points, rotation = cloud.points - position, torch.eye(3)
+        else:
+            points, rotation = cloud.points, pose.rotation
+        with torch.inference_mode():
+            self.history.push(points[None], None, rotation[None], position[None])
+        self.cloud_received = cloud.received
+        self.pending = None
+        self.push_ms += (time.perf_counter() - t0) * 1e3
+
+    def set_targets(self, targets: np.ndarray, frame_id: str) -> bool:
+        """Waypoints then the final goal [M,3] (M = 0 cancels). The same list again keeps the
+        progress along it (a bridge may re-publish it); returns True when it changed."""
+        targets = np.asarray(targets, np.float64).reshape(-1, 3)
+        if frame_id and self.odom_frame is not None and frame_id != self.odom_frame:
+            raise ValueError(
+                f"targets in frame {frame_id!r}, but odometry is in {self.odom_frame!r} "
+                "(no tf here: send them in the odometry frame)"
+            )
+        if not np.isfinite(targets).all():
+            raise ValueError("targets with non-finite coordinates")
+        if len(targets) == 0:
+            changed = self.targets is not None
+            self.targets = None
+        else:
+            changed = self.targets is None or not np.array_equal(self.targets, targets)
+            if changed:
+                self.targets = targets
+        if changed:
+            self.active, self.reached = 0, False
+        return changed
+
+    # ------------------------------------------------------------------------------- tick
+    def hold(self, state: str, reason: str, now: float, **extra: object) -> TickResult:
+        return self._result(np.zeros(3), state, reason, now, **extra)
+
+    def _result(
+        self,
+        velocity: np.ndarray,
+        state: str,
+        reason: str,
+        now: float,
+        latency_ms: dict[str, float] | None = None,
+        obs: Observation | None = None,
+    ) -> TickResult:
+        def age(received: float | None) -> float | None:
+            return None if received is None else now - received
+
+        return TickResult(
+            velocity,
+            state,
+            reason,
+            latency_ms or {},
+            age(self.cloud_received),
+            age(self.odom_received),
+            self.active if self.targets is not None else -1,
+            0 if self.targets is None else len(self.targets),
+            self.motion.position.copy() if self.odom_received is not None else None,
+            obs,
+        )
+
+    def tick(self, now: float) -> TickResult:
+        """Fly (state 'navigating') or hold still, saying why: no_goal, no_odometry,
+        stale_odometry, no_cloud, stale_cloud, goal_reached."""
+        cfg = self.cfg
+        if self.pending is not None and now - self.pending.received >= cfg.pose_wait and self.poses:
+            self._push(self.pending)  # its odometry never came: the latest pose will do
+        if self.odom_received is not None and now < self.odom_received:
+            self.reset_inputs()  # the clock went back
+        if self.targets is None:
+            return self.hold("no_goal", "no goal or waypoints received", now)
+        if self.odom_received is None:
+            return self.hold("no_odometry", "no odometry received yet", now)
+        if now - self.odom_received > cfg.stale_timeout:
+            return self.hold(
+                "stale_odometry",
+                f"odometry is {now - self.odom_received:.2f} s old (> {cfg.stale_timeout} s)",
+                now,
+            )
+        if self.cloud_received is None:
+            return self.hold("no_cloud", "no point cloud received yet", now)
+        if now - self.cloud_received > cfg.stale_timeout:
+            return self.hold(
+                "stale_cloud",
+                f"point cloud is {now - self.cloud_received:.2f} s old (> {cfg.stale_timeout} s)",
+                now,
+            )
+        position = torch.as_tensor(self.motion.position, dtype=torch.float32)[None]
+        self._advance(position)
+        if self.reached:
+            return self.hold("goal_reached", f"within {cfg.goal_tolerance} m of the goal", now)
+
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            obs = observe(
+                self.pcfg,
+                self.history,
+                position,
+                torch.as_tensor(self.motion.velocity, dtype=torch.float32)[None],
+                torch.as_tensor(self.motion.acceleration, dtype=torch.float32)[None],
+                torch.as_tensor(self.targets[self.active], dtype=torch.float32)[None],
+                torch.tensor([self.active == len(self.targets) - 1]),
+            )
+            t1 = time.perf_counter()
+            action = self.policy.act(obs)
+            t2 = time.perf_counter()
+            velocity = action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
+        velocity = velocity.double().numpy()
+        latency = {
+            "push_ms": self.push_ms,
+            "perception_ms": (t1 - t0) * 1e3,
+            "policy_ms": (t2 - t1) * 1e3,
+        }
+        if not np.isfinite(velocity).all():
+            reason = "policy returned a non-finite action"
+            return self.hold("error", reason, now, latency_ms=latency)
+        reason = f"target {self.active + 1}/{len(self.targets)}"
+        return self._result(velocity, "navigating", reason, now, latency, obs)
+
+    def _advance(self, position: torch.Tensor) -> None:
+        """The way-goal switch of training (advance_target), then the goal-reached latch."""
+        targets = torch.as_tensor(self.targets, dtype=torch.float32)
+        self.active = int(
+            advance_target(
+                position,
+                targets[None],
+                torch.tensor([len(targets)]),
+                torch.tensor([self.active]),
+                self.pcfg.waypoint_threshold,
+            )[0]
+        )
+        final = self.active == len(targets) - 1
+        if final and float((targets[-1] - position[0]).norm()) < self.cfg.goal_tolerance:
+            self.reached = True

@@ -1,0 +1,267 @@
+"""ROS 2 node ``navigator``: LiDAR cloud + odometry + goal -> D-Nav policy -> ``cmd_vel``.
+
+A thin shell over :class:`dnav_ros.nodes.navigation.NavigatorCore`: it decodes messages, calls
+the core, publishes ``cmd_vel`` (geometry_msgs/TwistStamped, ENU, frame_id = the odometry frame)
+the moment a tick has computed it, and only then the debug topics. No callback lets an exception
+out: bad input is reported (throttled) and the vehicle is told to hold still. See docs/nodes.md.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+import torch
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PoseStamped, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image, PointCloud2
+from visualization_msgs.msg import Marker, MarkerArray
+
+from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore, TickResult
+from dnav_ros.nodes.params import declare_config
+from dnav_ros.nodes.pointcloud import read_xyz
+from dnav_ros.perception import quaternion_to_matrix, rotate_z
+from dnav_ros.policy import load_policy
+
+
+def stamp_seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def seconds_stamp(seconds: float) -> Time:
+    ns = round(seconds * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class NavigatorNode(Node):
+    """Subscribes ``cloud``, ``odom``, ``goal``, ``waypoints``; publishes ``cmd_vel`` and
+    ``~/status``, ``~/depth``, ``~/salient_bins``."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("navigator", **kwargs)
+        self.cfg = declare_config(self, NavigatorConfig)
+        torch.set_num_threads(self.cfg.threads)
+        policy = load_policy(self.cfg.model)
+        self.core = NavigatorCore(self.cfg, policy)  # raises ModelMismatchError on a mismatch
+        self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
+        self.depth_pub = self.create_publisher(Image, "~/depth", 1)
+        self.bins_pub = self.create_publisher(MarkerArray, "~/salient_bins", 1)
+        self.create_subscription(PointCloud2, "cloud", self._on_cloud, qos_profile_sensor_data)
+        self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
+        self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
+        self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
+        self.timer = self.create_timer(self.cfg.period, self._on_timer)
+        self.last_tick: float | None = None  # node-clock seconds
+        self.input_stamp = 0.0  # newest header stamp seen, seconds
+        self.decode_ms = 0.0
+        self.ticks = 0
+        self.get_logger().info(
+            f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
+        )
+
+    # ------------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _warn(self, text: str) -> None:
+        self.get_logger().warning(text, throttle_duration_sec=self.cfg.warn_period)
+
+    def _maybe_tick_on_input(self) -> None:
+        """Timer mode: a new cloud in the history is acted on at once (the timer restarts from
+        here), unless a tick ran less than half a period ago (clouds faster than rate_hz)."""
+        cfg = self.cfg
+        if cfg.tick_source != "timer" or not cfg.tick_on_cloud:
+            return
+        if self.last_tick is not None and self._now() - self.last_tick < 0.5 * cfg.period:
+            return
+        self.timer.reset()
+        self._tick()
+
+    # ---------------------------------------------------------------------- callbacks
+    def _on_cloud(self, msg: PointCloud2) -> None:
+        try:
+            t0 = time.perf_counter()
+            points = read_xyz(msg)
+            self.decode_ms = (time.perf_counter() - t0) * 1e3
+            stamp = stamp_seconds(msg.header.stamp)
+            self.input_stamp = max(self.input_stamp, stamp)
+            pushed = self.core.on_cloud(self._now(), stamp, msg.header.frame_id, points)
+        except Exception as exc:  # never crash on a bad message
+            self._warn(f"cloud dropped: {exc}")
+            return
+        if pushed:
+            self._maybe_tick_on_input()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            position = np.array([p.x, p.y, p.z])
+            quat = np.array([q.x, q.y, q.z, q.w])
+            t = msg.twist.twist.linear
+            twist = np.array([t.x, t.y, t.z])
+            if msg.child_frame_id and msg.child_frame_id != msg.header.frame_id:
+                # REP-105: Odometry twist is in the child (body) frame.
+                rotation = quaternion_to_matrix(torch.as_tensor(quat, dtype=torch.float64))
+                twist = rotation.numpy() @ twist
+            stamp = stamp_seconds(msg.header.stamp)
+            self.input_stamp = max(self.input_stamp, stamp)
+            pushed = self.core.on_odom(
+                self._now(), stamp, msg.header.frame_id, position, quat, twist
+            )
+        except Exception as exc:
+            self._warn(f"odometry dropped: {exc}")
+            return
+        if self.cfg.tick_source == "odom":
+            self._tick()
+        elif pushed:
+            self._maybe_tick_on_input()
+
+    def _set_targets(self, poses: Sequence[PoseStamped], frame_id: str, what: str) -> None:
+        try:
+            targets = np.array(
+                [[s.pose.position.x, s.pose.position.y, s.pose.position.z] for s in poses]
+            )
+            if self.core.set_targets(targets, frame_id):
+                self.get_logger().info(f"{what}: {len(targets)} target(s) {targets.tolist()}")
+        except Exception as exc:
+            self._warn(f"{what} rejected: {exc}")
+
+    def _on_goal(self, msg: PoseStamped) -> None:
+        self._set_targets([msg], msg.header.frame_id, "goal")
+
+    def _on_waypoints(self, msg: Path) -> None:
+        self._set_targets(msg.poses, msg.header.frame_id, "waypoints")
+
+    def _on_timer(self) -> None:
+        # In odom mode the timer is only the watchdog that keeps zero commands flowing when
+        # odometry stops; in timer mode a cloud-triggered tick restarted it.
+        if (
+            self.cfg.tick_source == "odom"
+            and self.last_tick is not None
+            and self._now() - self.last_tick < 1.5 * self.cfg.period
+        ):
+            return
+        self._tick()
+
+    # --------------------------------------------------------------------------- tick
+    def _tick(self) -> None:
+        now = self._now()
+        self.last_tick = now
+        try:
+            result = self.core.tick(now)
+        except Exception as exc:
+            self._warn(f"tick failed, holding still: {exc}")
+            result = self.core.hold("error", f"tick failed: {exc}", now)
+        frame = self.core.odom_frame or ""
+        # Never older than the data it was computed from: a lock-step simulator waits for the
+        # command of its tick even if our /clock subscription lags behind its odometry.
+        stamp = seconds_stamp(max(now, self.input_stamp))
+        cmd = TwistStamped()
+        cmd.header.stamp, cmd.header.frame_id = stamp, frame
+        cmd.twist.linear.x, cmd.twist.linear.y, cmd.twist.linear.z = (
+            float(v) for v in result.velocity
+        )
+        self.cmd_pub.publish(cmd)  # first: everything below is for people, not the vehicle
+        self.ticks += 1
+        if result.state != "navigating":
+            self._warn(f"holding still ({result.state}): {result.reason}")
+        try:
+            self._publish_status(result, stamp)
+            if result.obs is not None:
+                self._publish_debug(result, stamp, frame)
+        except Exception as exc:
+            self._warn(f"debug output failed: {exc}")
+
+    def _publish_status(self, result: TickResult, stamp: Time) -> None:
+        def fmt(v: float | None) -> str:
+            return "none" if v is None else f"{v:.4f}"
+
+        values = {
+            "state": result.state,
+            "reason": result.reason,
+            "active_target": str(result.active),
+            "targets": str(result.n_targets),
+            "cloud_age_s": fmt(result.cloud_age),
+            "odom_age_s": fmt(result.odom_age),
+            "decode_ms": fmt(self.decode_ms),
+            **{k: fmt(v) for k, v in result.latency_ms.items()},
+            "velocity": ",".join(f"{v:.3f}" for v in result.velocity),
+            "ticks": str(self.ticks),
+        }
+        level = DiagnosticStatus.OK if result.state == "navigating" else DiagnosticStatus.WARN
+        if result.state == "error":
+            level = DiagnosticStatus.ERROR
+        status = DiagnosticStatus(
+            level=level,
+            name="navigator",
+            message=result.state,
+            hardware_id=self.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        self.status_pub.publish(array)
+
+    def _publish_debug(self, result: TickResult, stamp: Time, frame: str) -> None:
+        """Depth grid and salient bins, only while someone listens (they cost tick time)."""
+        obs = result.obs
+        if self.depth_pub.get_subscription_count() > 0:
+            depth = obs.depth[0, 0].contiguous().numpy().astype(np.float32)
+            img = Image(height=depth.shape[0], width=depth.shape[1], encoding="32FC1")
+            img.header.stamp, img.header.frame_id = stamp, frame
+            img.step = depth.shape[1] * 4
+            img.data = depth.tobytes()
+            self.depth_pub.publish(img)
+        if self.bins_pub.get_subscription_count() > 0 and result.position is not None:
+            self.bins_pub.publish(self._bin_markers(obs, result.position, stamp, frame))
+
+    def _bin_markers(
+        self, obs: Any, position: np.ndarray, stamp: Time, frame: str
+    ) -> MarkerArray:
+        """The current frame's sampled points of each Top-K bin, in the odometry frame."""
+        k, _, s = obs.point_mask.shape[1:]
+        world = rotate_z(obs.points[0, :, 0].reshape(1, k * s, 3), obs.psi0)[0].reshape(k, s, 3)
+        world = world.numpy() + position
+        mask = obs.point_mask[0, :, 0].numpy()
+        markers = MarkerArray()
+        markers.markers.append(Marker(action=Marker.DELETEALL))
+        for i in range(k):
+            m = Marker(ns="salient_bins", id=i, type=Marker.SPHERE_LIST, action=Marker.ADD)
+            m.header.stamp, m.header.frame_id = stamp, frame
+            m.scale.x = m.scale.y = m.scale.z = 0.1
+            m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.3 * i, 0.0, 1.0
+            m.pose.orientation.w = 1.0
+            m.text = f"bin {int(obs.top_bins[0, i])}"
+            m.points = [
+                Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in world[i][mask[i]]
+            ]
+            markers.markers.append(m)
+        return markers
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Console entry point ``navigator`` (also ``ros2 run dnav_ros navigator``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = NavigatorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Shared pieces of the node tests: the model under test, a private rclpy context, waiting.
+
+Waiting is always on a condition with a deadline (spin the executor until it holds), never a
+fixed sleep: DDS discovery takes anywhere from milliseconds to ~3 s (REFERENCE.md sec. 1).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
+import torch
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from dnav_ros.perception import PerceptionConfig
+from dnav_ros.policy import DNavNetwork, NetworkConfig, export_policy, resolve_model
+
+REPO = Path(__file__).resolve().parents[1]
+# The model the closed-loop and replay tests fly. The shipped base model once it exists; until
+# then an untrained network of the default architecture (plumbing only: it will not reach goals).
+SHIPPED_MODEL = "builtin:dnav_base"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """The navigator runs torch on one thread (its ``threads`` default); two threads on this
+    shared 2-core machine are ~50x slower per tick, not faster."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def model_under_test(folder: Path) -> str:
+    """SHIPPED_MODEL if it is shipped, else an untrained export written into ``folder``."""
+    try:
+        resolve_model(SHIPPED_MODEL)
+        return SHIPPED_MODEL
+    except FileNotFoundError:
+        return untrained_model(folder)
+
+
+def untrained_model(folder: Path, max_speed: float = 3.0, seed: int = 0) -> str:
+    path = folder / f"untrained_v{max_speed:g}_s{seed}.pt"
+    if not path.exists():
+        pcfg, ncfg = PerceptionConfig(max_speed=max_speed), NetworkConfig()
+        torch.manual_seed(seed)
+        export_policy(DNavNetwork(pcfg, ncfg), pcfg, ncfg, path, onnx=False)
+    return str(path)
+
+
+class RosHarness:
+    """A private rclpy context with one executor; nodes added to it spin together."""
+
+    def __init__(self) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes: list[Node] = []
+
+    def node(self, name: str, **kwargs: Any) -> Node:
+        node = Node(name, context=self.context, **kwargs)
+        return self.add(node)
+
+    def add(self, node: Node) -> Node:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float = 10.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.01)
+        return True
+
+    def close(self) -> None:
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+        rclpy.shutdown(context=self.context)
+
+    def __enter__(self) -> RosHarness:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def dnav_process(args: Sequence[str], **kwargs: Any) -> subprocess.Popen:
+    """``dnav ARGS`` in a child process with this test run's DDS isolation and domain."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "dnav_ros.cli", *args], env=dict(os.environ), cwd=REPO, **kwargs
+    )
