@@ -303,8 +303,9 @@ class NavigatorCore:
         )
 
     def tick(self, now: float) -> TickResult:
-        """Fly (state 'navigating') or hold still, saying why: no_goal, no_odometry,
-        stale_odometry, no_cloud, stale_cloud, goal_reached."""
+        """Fly (state 'navigating') or hold still, saying why, checked in this order: no_goal,
+        no_odometry, stale_odometry, goal_reached, no_cloud, stale_cloud (the target switch needs
+        odometry only)."""
         cfg = self.cfg
         if self.pending is not None and now - self.pending.received >= cfg.pose_wait and self.poses:
             self._push(self.pending)  # its odometry never came: the latest pose will do
@@ -320,6 +321,10 @@ class NavigatorCore:
                 f"odometry is {now - self.odom_received:.2f} s old (> {cfg.stale_timeout} s)",
                 now,
             )
+        position = torch.as_tensor(self.motion.position, dtype=torch.float32)[None]
+        self._advance(position)
+        if self.reached:
+            return self.hold("goal_reached", f"within {cfg.goal_tolerance} m of the goal", now)
         if self.cloud_received is None:
             return self.hold("no_cloud", "no point cloud received yet", now)
         if now - self.cloud_received > cfg.stale_timeout:
@@ -328,10 +333,6 @@ class NavigatorCore:
                 f"point cloud is {now - self.cloud_received:.2f} s old (> {cfg.stale_timeout} s)",
                 now,
             )
-        position = torch.as_tensor(self.motion.position, dtype=torch.float32)[None]
-        self._advance(position)
-        if self.reached:
-            return self.hold("goal_reached", f"within {cfg.goal_tolerance} m of the goal", now)
 
         t0 = time.perf_counter()
         with torch.inference_mode():
