@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from dnav_ros.perception import rotate_z
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import RewardConfig, SimConfig, WorldConfig, load_scenario
-from dnav_ros.sim.env import NavEnv, StepResult
-
-
-def toward_target(env: NavEnv) -> torch.Tensor:
-    """Full speed straight at the active target, as a normalised goal-aligned action."""
-    rel = rotate_z(env.target - env.vehicle.odom_position, -env.psi0)
-    return rel / rel.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+from dnav_ros.sim.env import NavEnv, StepResult, toward_target
 
 
 def run_until_done(env: NavEnv, policy: object, max_steps: int = 1500) -> list[StepResult]:

@@ -90,18 +90,18 @@ def test_dynamic_obstacles_move_rotate_and_balls_are_thrown_across_the_path() ->
     )
     world = World(cfg, 2, seed=1)
     world.generate(np.arange(2))
-    lin = world.boxes[:, world._lin_boxes, :2].copy()
-    yaw_cos = world.boxes[:, world._rot_boxes, 6].copy()
+    lin = world.boxes[:, world.lin_boxes, :2].copy()
+    yaw_cos = world.boxes[:, world.rot_boxes, 6].copy()
     uav = world.start.copy()
     travelled_min = np.inf
     for _ in range(20):  # 1 s
         world.advance(0.05, uav, world.goal)
         d = np.linalg.norm(world.spheres[:, 0, :3] - uav, axis=-1)
         travelled_min = min(travelled_min, float(d.min()))
-    moved = np.linalg.norm(world.boxes[:, world._lin_boxes, :2] - lin, axis=-1)
+    moved = np.linalg.norm(world.boxes[:, world.lin_boxes, :2] - lin, axis=-1)
     assert ((moved > 0.3) & (moved < 1.0 + 1e-6)).all()  # 0.5-1.0 m/s for 1 s (or arrived)
-    assert not np.allclose(world.boxes[:, world._rot_boxes, 6], yaw_cos)
-    rows = world.boxes[:, world._rot_boxes]
+    assert not np.allclose(world.boxes[:, world.rot_boxes, 6], yaw_cos)
+    rows = world.boxes[:, world.rot_boxes]
     np.testing.assert_allclose(rows[..., 6] ** 2 + rows[..., 7] ** 2, 1.0)
     # The ball is in flight, aimed 1.5-4 m ahead of the UAV, so it passes close to the path.
     assert (world.spheres[:, 0, 2] > 0).all()
@@ -115,7 +115,7 @@ def test_moving_obstacle_points_move_between_scans() -> None:
     world = World(cfg, 1, seed=2)
     world.generate(np.arange(1))
     # Put the UAV 3 m from the mover (a box) and look at it.
-    centre = world.boxes[0, world._lin_boxes][0, :3].copy()
+    centre = world.boxes[0, world.lin_boxes][0, :3].copy()
     uav = np.array([[centre[0] - 3.0, centre[1], 1.5]])
     rot = np.eye(3)[None]
     lidar = Lidar(LidarConfig(n_rays=6000, range_noise_std=0.0), 1, seed=0)
@@ -124,14 +124,14 @@ def test_moving_obstacle_points_move_between_scans() -> None:
         points, valid = lidar.scan(world, uav, rot, np.ones(1, bool), frame=0)
         p = points[0][valid[0]].astype(np.float64) + uav[0]
         on = np.abs(p[:, 2] - 1.5) < 1.0
-        on &= np.linalg.norm(p[:, :2] - world.boxes[0, world._lin_boxes][0, :2], axis=-1) < 1.2
+        on &= np.linalg.norm(p[:, :2] - world.boxes[0, world.lin_boxes][0, :2], axis=-1) < 1.2
         return p[on]
 
     before = mover_points()
-    old = world.boxes[0, world._lin_boxes][0, :2].copy()
+    old = world.boxes[0, world.lin_boxes][0, :2].copy()
     for _ in range(10):
         world.advance(0.05, uav, world.goal)
-    shift = world.boxes[0, world._lin_boxes][0, :2] - old
+    shift = world.boxes[0, world.lin_boxes][0, :2] - old
     after = mover_points()
     assert len(before) > 20 and len(after) > 20
     assert np.linalg.norm(shift) == pytest.approx(0.5, abs=1e-6)

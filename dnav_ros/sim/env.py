@@ -27,6 +27,7 @@ from dnav_ros.perception import (
     action_to_velocity,
     advance_target,
     observe,
+    rotate_z,
 )
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
@@ -372,6 +373,13 @@ class NavEnv:
         for obj, key in ((self.vehicle, "vehicle"), (self.history, "history"), (self, "env")):
             for k, val in _copy_state_dict(snap[key]).items():
                 setattr(obj, k, val)
+
+
+def toward_target(env: NavEnv) -> Tensor:
+    """Scripted policy: full speed straight at each env's active target (normalised action in
+    the goal-aligned frame). For tests, pictures and benchmarks."""
+    rel = rotate_z(env.target - env.vehicle.odom_position, -env.psi0)
+    return rel / rel.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
 _PLAIN = (Tensor, np.ndarray, int, float, Observation)

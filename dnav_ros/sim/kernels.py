@@ -18,9 +18,16 @@ interval. ``n_sectors = 1`` disables the angular culling (the reference used in 
 from __future__ import annotations
 
 import math
+import os
 
 import numba as nb
 import numpy as np
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
+    # kernels and tensor ops alternate, as they do every tick: the test suite ran 5x slower.
+    # The workqueue layer's threads sleep between launches. Must be set before the first one.
+    nb.config.THREADING_LAYER = "workqueue"
 
 BOX_COLS, CYL_COLS, SPH_COLS, CAP_COLS = 8, 5, 4, 7
 _EPS = 1e-9

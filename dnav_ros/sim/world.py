@@ -38,11 +38,11 @@ class World:
         b = batch_size
         self.n_static_boxes = cfg.n_static // 2
         self.n_static_cyl = cfg.n_static - self.n_static_boxes
-        self.n_lin_boxes = cfg.n_linear // 2
-        self.n_lin_cyl = cfg.n_linear - self.n_lin_boxes
-        n_boxes = self.n_static_boxes + self.n_lin_boxes + cfg.n_rotating + 4 * cfg.n_rings
+        self.nlin_boxes = cfg.n_linear // 2
+        self.nlin_cyl = cfg.n_linear - self.nlin_boxes
+        n_boxes = self.n_static_boxes + self.nlin_boxes + cfg.n_rotating + 4 * cfg.n_rings
         self.boxes = np.zeros((b, n_boxes, kernels.BOX_COLS))
-        self.cylinders = np.zeros((b, self.n_static_cyl + self.n_lin_cyl, kernels.CYL_COLS))
+        self.cylinders = np.zeros((b, self.n_static_cyl + self.nlin_cyl, kernels.CYL_COLS))
         self.spheres = np.zeros((b, cfg.n_balls, kernels.SPH_COLS))
         self.capsules = np.zeros((b, cfg.n_wires, kernels.CAP_COLS))
         self.start = np.zeros((b, 3))
@@ -65,20 +65,20 @@ class World:
 
     # ------------------------------------------------------------------ slices of the row arrays
     @property
-    def _lin_boxes(self) -> slice:
-        return slice(self.n_static_boxes, self.n_static_boxes + self.n_lin_boxes)
+    def lin_boxes(self) -> slice:
+        return slice(self.n_static_boxes, self.n_static_boxes + self.nlin_boxes)
 
     @property
-    def _rot_boxes(self) -> slice:
-        s = self.n_static_boxes + self.n_lin_boxes
+    def rot_boxes(self) -> slice:
+        s = self.n_static_boxes + self.nlin_boxes
         return slice(s, s + self.cfg.n_rotating)
 
     @property
-    def _ring_boxes(self) -> slice:
+    def ring_boxes(self) -> slice:
         return slice(self.boxes.shape[1] - 4 * self.cfg.n_rings, self.boxes.shape[1])
 
     @property
-    def _lin_cyl(self) -> slice:
+    def lin_cyl(self) -> slice:
         return slice(self.n_static_cyl, self.cylinders.shape[1])
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -120,16 +120,16 @@ class World:
         self.cylinders[b, :nc] = _cylinder_rows(free_xy(nc, radius), height, radius)
 
         # Linear movers: cuboids then cylinders, anchored clear of start and goal.
-        nlb, nlc = self.n_lin_boxes, self.n_lin_cyl
+        nlb, nlc = self.nlin_boxes, self.nlin_cyl
         height = np.minimum(rng.uniform(*cfg.dynamic_height, cfg.n_linear), size[2])
         half = 0.5 * rng.uniform(*cfg.dynamic_width, (nlb, 2))
         xy_b = free_xy(nlb, np.hypot(half[:, 0], half[:, 1]))
-        self.boxes[b, self._lin_boxes] = _box_rows(
+        self.boxes[b, self.lin_boxes] = _box_rows(
             xy_b, 0.5 * height[:nlb], half, 0.5 * height[:nlb], np.zeros(nlb)
         )
         radius = 0.5 * rng.uniform(*cfg.dynamic_width, nlc)
         xy_c = free_xy(nlc, radius)
-        self.cylinders[b, self._lin_cyl] = _cylinder_rows(xy_c, height[nlb:], radius)
+        self.cylinders[b, self.lin_cyl] = _cylinder_rows(xy_c, height[nlb:], radius)
         self.mover_anchor[b] = np.concatenate((xy_b, xy_c))
         self.mover_target[b] = self._mover_targets(self.mover_anchor[b], rng)
         self.mover_speed[b] = rng.uniform(*cfg.dynamic_speed, cfg.n_linear)
@@ -142,7 +142,7 @@ class World:
         height = np.minimum(rng.uniform(*cfg.dynamic_height, nr), size[2])
         self.rot_yaw[b] = rng.uniform(-np.pi, np.pi, nr)
         self.rot_rate[b] = rng.uniform(*cfg.rotation_rate, nr) * rng.choice((-1.0, 1.0), nr)
-        self.boxes[b, self._rot_boxes] = _box_rows(
+        self.boxes[b, self.rot_boxes] = _box_rows(
             free_xy(nr, 0.5 * length), 0.5 * height, half, 0.5 * height, self.rot_yaw[b]
         )
 
@@ -196,7 +196,7 @@ class World:
             ):
                 p = c + shift
                 rows.append((*p, *half, normal[0], normal[1]))
-        self.boxes[b, self._ring_boxes] = np.asarray(rows)
+        self.boxes[b, self.ring_boxes] = np.asarray(rows)
 
     def _mover_targets(self, anchor: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         box = self.cfg.dynamic_box
@@ -212,7 +212,7 @@ class World:
             self._advance_movers(dt, rng)
         if cfg.n_rotating:
             self.rot_yaw += self.rot_rate * dt
-            rows = self.boxes[:, self._rot_boxes]  # a view: written in place
+            rows = self.boxes[:, self.rot_boxes]  # a view: written in place
             rows[..., 6], rows[..., 7] = np.cos(self.rot_yaw), np.sin(self.rot_yaw)
         if cfg.n_balls:
             self._advance_balls(dt, rng, uav_position, uav_goal)
@@ -225,7 +225,7 @@ class World:
             self.mover_speed[resample] = rng.uniform(*cfg.dynamic_speed, int(resample.sum()))
             self.mover_timer[resample] += cfg.speed_resample_s
         pos = np.concatenate(
-            (self.boxes[:, self._lin_boxes, :2], self.cylinders[:, self._lin_cyl, :2]), axis=1
+            (self.boxes[:, self.lin_boxes, :2], self.cylinders[:, self.lin_cyl, :2]), axis=1
         )
         delta = self.mover_target - pos
         dist = np.linalg.norm(delta, axis=-1)
@@ -238,9 +238,9 @@ class World:
         )
         if arrive.any():
             self.mover_target[arrive] = self._mover_targets(self.mover_anchor[arrive], rng)
-        nlb = self.n_lin_boxes
-        self.boxes[:, self._lin_boxes, :2] = pos[:, :nlb]
-        self.cylinders[:, self._lin_cyl, :2] = pos[:, nlb:]
+        nlb = self.nlin_boxes
+        self.boxes[:, self.lin_boxes, :2] = pos[:, :nlb]
+        self.cylinders[:, self.lin_cyl, :2] = pos[:, nlb:]
 
     def _advance_balls(
         self, dt: float, rng: np.random.Generator, uav_position: np.ndarray, uav_goal: np.ndarray

@@ -1,0 +1,130 @@
+"""``dnav sim render`` (a picture of an episode) and ``dnav bench sim`` (full-step throughput)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # torch and the simulator load only when a subcommand runs
+    from torch import Tensor
+
+    from dnav_ros.sim.env import NavEnv
+
+
+def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    sim = sub.add_parser("sim", help="the vectorised UAV + LiDAR simulator")
+    sim_sub = sim.add_subparsers(dest="sim", required=True, metavar="WHAT")
+    p = sim_sub.add_parser(
+        "render", help="PNG: top-down world + trajectory, depth grids and salient bins of a tick"
+    )
+    p.add_argument("--scenario", default="medium_dynamic", help="preset name or YAML path")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output .png path")
+    p.add_argument("--steps", type=int, default=1500, help="at most this many ticks")
+    p.add_argument("--tick", type=int, default=-1, help="tick whose perception is shown (-1: last)")
+    p.set_defaults(func=_render)
+
+    b = bench_sub.add_parser("sim", help="simulator env-steps/s (physics+LiDAR+perception+reward)")
+    b.add_argument("--envs", type=int, default=256)
+    b.add_argument("--scenario", default="medium_dynamic", help="preset name or YAML path")
+    b.add_argument("--rays", type=int, default=None, help="rays per scan (default: the preset's)")
+    b.add_argument("--scan-rate", type=float, default=None, help="LiDAR Hz (10 or 20)")
+    b.add_argument("--steps", type=int, default=40, help="steps per timed run")
+    b.add_argument("--repeats", type=int, default=5, help="timed runs (the median is reported)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--json", action="store_true", help="print one JSON line")
+    b.set_defaults(func=_bench)
+
+
+def _render(args: argparse.Namespace) -> int:
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv
+    from dnav_ros.sim.render import render
+
+    env = NavEnv(load_scenario(args.scenario), batch_size=1, seed=args.seed, device="cpu")
+    print(render(env, args.out, steps=args.steps, tick=args.tick))
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    import torch
+
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv
+
+    cfg = load_scenario(args.scenario)
+    lidar = cfg.lidar
+    if args.rays is not None:
+        lidar = dataclasses.replace(lidar, n_rays=args.rays)
+    if args.scan_rate is not None:
+        lidar = dataclasses.replace(lidar, scan_rate_hz=args.scan_rate)
+    cfg = dataclasses.replace(cfg, lidar=lidar)
+    env = NavEnv(cfg, batch_size=args.envs, seed=args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    env.reset()
+
+    def actions() -> torch.Tensor:
+        # Random actions biased toward the goal: episodes end and auto-reset at a realistic rate.
+        a = torch.rand(args.envs, 3, generator=gen) * 2 - 1
+        a[:, 0] = a[:, 0].abs()
+        return a.to(env.device)
+
+    for _ in range(5):  # warm-up: kernel compilation / cache load, allocator
+        env.step(actions())
+    rates, finished = [], 0
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        for _ in range(args.steps):
+            result = env.step(actions())
+            finished += int(result.done.sum())
+        rates.append(args.envs * args.steps / (time.perf_counter() - start))
+    sim_only = [_sim_only_rate(env, actions, args.steps) for _ in range(args.repeats)]
+    report = {
+        "bench": "sim",
+        "scenario": cfg.name,
+        "envs": args.envs,
+        "rays_per_scan": cfg.lidar.n_rays,
+        "scan_rate_hz": cfg.lidar.scan_rate_hz,
+        "env_steps_per_s": round(statistics.median(rates), 1),
+        "env_steps_per_s_min": round(min(rates), 1),
+        "env_steps_per_s_max": round(max(rates), 1),
+        # The same ticks without perception (ScanHistory.push + observe) and reward:
+        # vehicle, obstacle motion, collision distances and the LiDAR casts only.
+        "sim_only_env_steps_per_s": round(statistics.median(sim_only), 1),
+        "repeats": args.repeats,
+        "steps_per_run": args.steps,
+        "episodes_finished": finished,
+        "device": str(env.device),
+        "threads": torch.get_num_threads(),
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        for k, v in report.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+def _sim_only_rate(env: NavEnv, actions: Callable[[], Tensor], steps: int) -> float:
+    """env-steps/s of the simulator's own part of ``NavEnv.step`` (no perception, no reset)."""
+    import numpy as np
+    import torch
+
+    v, world, cfg = env.vehicle, env.world, env.cfg
+    b = env.batch_size
+    start = time.perf_counter()
+    for k in range(steps):
+        v.step(actions() * cfg.vehicle.max_speed, v.yaw, cfg.dt)
+        position = v.position.detach().to("cpu", torch.float64).numpy()
+        world.advance(cfg.dt, position, world.goal)
+        world.surface_distance(position)
+        due = (np.arange(b) + k) % env.scan_every == 0
+        rotation = v.rotation.detach().to("cpu", torch.float64).numpy()
+        env.lidar.scan(world, position, rotation, due, env.tick + k)
+    return b * steps / (time.perf_counter() - start)
