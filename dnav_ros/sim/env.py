@@ -122,20 +122,23 @@ class NavEnv:
     def goal(self) -> Tensor:
         return self.targets[:, -1]
 
-    def _scan(self, envs: np.ndarray, reset: np.ndarray | None = None) -> None:
+    def _cast(self, envs: np.ndarray) -> None:
+        """LiDAR scan of the envs in bool mask ``envs`` into the LiDAR's buffers."""
         v = self.vehicle
-        points, valid = self.lidar.scan(
-            self.world, self._np(v.position), self._np(v.rotation), envs, self.tick
-        )
+        self.lidar.scan(self.world, self._np(v.position), self._np(v.rotation), envs, self.tick)
         envs_t = self._t(envs, torch.bool)
         self.scan_rotation[envs_t] = v.rotation[envs_t]
         self.scan_position[envs_t] = v.odom_position[envs_t]
+
+    def _push(self, envs: np.ndarray, reset: np.ndarray | None = None) -> None:
+        """Hand the buffered scans of ``envs`` to perception (one push per tick: it is costly)."""
+        v = self.vehicle
         self.history.push(
-            self._t(points),
-            self._t(valid, torch.bool),
+            self._t(self.lidar.points),
+            self._t(self.lidar.valid, torch.bool),
             v.rotation,
             v.odom_position,
-            scanned=envs_t,
+            scanned=self._t(envs, torch.bool),
             reset=None if reset is None else self._t(reset, torch.bool),
         )
 
@@ -180,7 +183,8 @@ class NavEnv:
         """Start a new episode in every env and return the first observation."""
         every = np.ones(self.batch_size, bool)
         self._reset_envs(every)
-        self._scan(every, reset=every)
+        self._cast(every)
+        self._push(every, reset=every)
         return self._observe()
 
     def step(self, action: Tensor) -> StepResult:
@@ -235,7 +239,7 @@ class NavEnv:
         )
 
         scanned = (self.steps + self.phase) % self.scan_every == 0
-        self._scan(scanned)
+        self._cast(scanned)
         done_t = self._t(done, torch.bool)
         terminal_depth = self._current_depth(done_t) if done.any() else None
         self.speed_sum += v.velocity.norm(dim=-1)
@@ -244,7 +248,8 @@ class NavEnv:
 
         if done.any():
             self._reset_envs(done)
-            self._scan(done, reset=done)
+            self._cast(done)  # the new episode's first scan replaces the terminal one
+        self._push(scanned | done, reset=done)
         obs = self._observe()
         depth = obs.depth[:, 0]
         if terminal_depth is not None:
