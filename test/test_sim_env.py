@@ -203,3 +203,18 @@ def test_env_reward_is_the_sum_of_its_logged_terms_and_scans_are_staggered() -> 
     assert env.scan_every == 2
     due = (env.steps + env.phase) % env.scan_every == 0
     assert 0 < due.sum() < 4  # half the envs scan each tick at 10 Hz
+
+
+def test_scan_rate_20_hz_scans_every_env_every_tick() -> None:
+    cfg = load_scenario("empty")
+    fast = dataclasses.replace(cfg, lidar=dataclasses.replace(cfg.lidar, scan_rate_hz=20.0))
+    assert fast.scan_every == 1 and cfg.scan_every == 2
+    with pytest.raises(ValueError, match="must divide"):
+        _ = dataclasses.replace(
+            cfg, lidar=dataclasses.replace(cfg.lidar, scan_rate_hz=15.0)
+        ).scan_every
+    env = NavEnv(fast, batch_size=2, seed=0, device="cpu")
+    env.reset()
+    heads = env.history.head.clone()
+    env.step(torch.zeros(2, 3))
+    assert (env.history.head != heads).all()  # every env pushed a new scan

@@ -201,3 +201,21 @@ def test_yaw_turns_toward_target_at_bounded_rate() -> None:
     v.reset(torch.ones(1, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1))
     v.step(torch.zeros(1, 3), torch.tensor([math.pi / 2]), 0.05)
     assert v.yaw.item() == pytest.approx(0.05)
+
+
+def test_thin_wire_is_seen_by_the_changing_scan_pattern() -> None:
+    """A 2 cm wire 3 m away falls between one scan's rays at places; frame to frame the
+    non-repetitive pattern hits it at different points, and it is seen in most frames."""
+    cfg = dataclasses.replace(WorldConfig(), n_static=0, n_wires=1)
+    world = World(cfg, 1, seed=0)
+    world.capsules[0, 0] = (23.0, 18.0, 1.5, 23.0, 22.0, 1.5, 0.02)  # along y, 3 m ahead
+    uav, rot, every = np.array([[20.0, 20.0, 1.5]]), np.eye(3)[None], np.ones(1, bool)
+    lidar = Lidar(LidarConfig(n_rays=2000, range_noise_std=0.0), 1, seed=0)
+    hits = []
+    for frame in range(10):
+        points, valid = lidar.scan(world, uav, rot, every, frame)
+        p = points[0][valid[0]] + uav[0]
+        on_wire = (np.abs(p[:, 0] - 23.0) < 0.03) & (np.abs(p[:, 2] - 1.5) < 0.03)
+        hits.append(p[on_wire, 1])
+    assert sum(len(h) > 0 for h in hits) >= 5
+    assert len({round(float(y), 3) for h in hits for y in h}) > len(max(hits, key=len))

@@ -369,13 +369,20 @@ class NavEnv:
             "gen": self.gen.get_state(),
             "vehicle": _copy_state(self.vehicle),
             "history": _copy_state(self.history),
+            "lidar": _copy_state(self.lidar),  # latest scans: terminal D_t reads them
             "env": _copy_state(self),
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
         self.world.restore(snap["world"])
         self.gen.set_state(snap["gen"])
-        for obj, key in ((self.vehicle, "vehicle"), (self.history, "history"), (self, "env")):
+        parts = (
+            (self.vehicle, "vehicle"),
+            (self.history, "history"),
+            (self.lidar, "lidar"),
+            (self, "env"),
+        )
+        for obj, key in parts:
             for k, val in _copy_state_dict(snap[key]).items():
                 setattr(obj, k, val)
 
