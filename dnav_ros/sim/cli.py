@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -77,14 +78,17 @@ def _bench(args: argparse.Namespace) -> int:
 
     for _ in range(5):  # warm-up: kernel compilation / cache load, allocator
         env.step(actions())
-    rates, finished = [], 0
+    rates, cpu_rates, finished = [], [], 0
     for _ in range(args.repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _ in range(args.steps):
             result = env.step(actions())
             finished += int(result.done.sum())
         rates.append(args.envs * args.steps / (time.perf_counter() - start))
+        cpu_rates.append(args.envs * args.steps / (time.process_time() - cpu))
     sim_only = [_sim_only_rate(env, actions, args.steps) for _ in range(args.repeats)]
+    sim_only_wall = statistics.median(r[0] for r in sim_only)
+    sim_only_cpu = statistics.median(r[1] for r in sim_only)
     report = {
         "bench": "sim",
         "scenario": cfg.name,
@@ -94,13 +98,18 @@ def _bench(args: argparse.Namespace) -> int:
         "env_steps_per_s": round(statistics.median(rates), 1),
         "env_steps_per_s_min": round(min(rates), 1),
         "env_steps_per_s_max": round(max(rates), 1),
+        # Per CPU-second of this process (all its threads): robust to other jobs on the machine.
+        # Unloaded, wall env_steps_per_s lies between this and threads x this.
+        "env_steps_per_cpu_s": round(statistics.median(cpu_rates), 1),
         # The same ticks without perception (ScanHistory.push + observe) and reward:
         # vehicle, obstacle motion, collision distances and the LiDAR casts only.
-        "sim_only_env_steps_per_s": round(statistics.median(sim_only), 1),
+        "sim_only_env_steps_per_s": round(sim_only_wall, 1),
+        "sim_only_env_steps_per_cpu_s": round(sim_only_cpu, 1),
         "repeats": args.repeats,
         "steps_per_run": args.steps,
         "episodes_finished": finished,
         "device": str(env.device),
+        "load_avg_1m": round(os.getloadavg()[0], 2),  # other jobs on the machine skew timings
         "threads": torch.get_num_threads(),
     }
     if args.json:
@@ -111,14 +120,15 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _sim_only_rate(env: NavEnv, actions: Callable[[], Tensor], steps: int) -> float:
-    """env-steps/s of the simulator's own part of ``NavEnv.step`` (no perception, no reset)."""
+def _sim_only_rate(env: NavEnv, actions: Callable[[], Tensor], steps: int) -> tuple[float, float]:
+    """(wall, CPU) env-steps/s of the simulator's own part of ``NavEnv.step``: no perception,
+    no resets."""
     import numpy as np
     import torch
 
     v, world, cfg = env.vehicle, env.world, env.cfg
     b = env.batch_size
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for k in range(steps):
         v.step(actions() * cfg.vehicle.max_speed, v.yaw, cfg.dt)
         position = v.position.detach().to("cpu", torch.float64).numpy()
@@ -127,4 +137,4 @@ def _sim_only_rate(env: NavEnv, actions: Callable[[], Tensor], steps: int) -> fl
         due = (np.arange(b) + k) % env.scan_every == 0
         rotation = v.rotation.detach().to("cpu", torch.float64).numpy()
         env.lidar.scan(world, position, rotation, due, env.tick + k)
-    return b * steps / (time.perf_counter() - start)
+    return b * steps / (time.perf_counter() - start), b * steps / (time.process_time() - cpu)
