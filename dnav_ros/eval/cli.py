@@ -22,6 +22,26 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_bench_perception)
 
+    e = sub.add_parser("eval", help="success/collision/timeout rates on held-out worlds")
+    who = e.add_mutually_exclusive_group(required=True)
+    who.add_argument("--model", help="model path or builtin:NAME (e.g. builtin:dnav_base)")
+    who.add_argument("--baseline", help="a baseline instead of a model: apf")
+    e.add_argument("--scenario", required=True, help="preset name or scenario YAML")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--seed", type=int, default=0, help="evaluation seed (worlds never trained on)")
+    e.add_argument("--way-goal", choices=("on", "off"), help="override the way-goal targets")
+    e.add_argument("--odom-noise", type=float, help="odometry noise std, m (ablation: 0.3)")
+    e.add_argument("--range-noise", type=float, help="LiDAR range noise std, m (ablation: 0.3)")
+    e.add_argument("--json", action="store_true", help="print one JSON line")
+    e.set_defaults(func=_eval)
+
+    bm = sub.add_parser("benchmark", help="Tables I-III: every scenario, seeds x episodes")
+    bm.add_argument("--episodes", type=int, default=100)
+    bm.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    bm.add_argument("--tables", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"])
+    bm.add_argument("--out", default="docs/results.md")
+    bm.set_defaults(func=_benchmark)
+
     d = sub.add_parser("demo", help="run the perception + policy pipeline and print actions")
     d.add_argument("--ticks", type=int, default=60)
     d.add_argument("--points", type=int, default=20000)
@@ -39,6 +59,46 @@ def _bench_perception(args: argparse.Namespace) -> int:
     else:
         for key, value in result.items():
             print(f"{key:>24}: {value}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import sys
+
+    from dnav_ros.eval.benchmark import Row, run_row
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    row = Row("-", args.model or args.baseline, args.scenario, model=args.model,
+              baseline=args.baseline,
+              way_goal=None if args.way_goal is None else args.way_goal == "on",
+              odom_noise=args.odom_noise, range_noise=args.range_noise)
+    result = run_row(row, args.episodes, [args.seed], log=lambda s: print(s, file=sys.stderr))
+    if result["status"] != "measured":
+        print(f"dnav eval: {args.model}: {result['status']}", file=sys.stderr)
+        return 2
+    line = {
+        "scenario": args.scenario,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "model": result["model"],
+        "success_rate": result["success"]["mean"],
+        "collision_rate": result["collision"]["mean"],
+        "timeout_rate": result["timeout"]["mean"],
+        "out_of_bounds_rate": result["out_of_bounds"]["mean"],
+        "mean_speed": result["mean_speed"]["mean"],
+        "cross_rate": result["crossed"]["mean"],
+    }
+    print(json.dumps(line) if args.json else "\n".join(f"{k:>20}: {v}" for k, v in line.items()))
+    return 0
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from dnav_ros.eval.benchmark import run_benchmark
+
+    run_benchmark(args.episodes, args.seeds, Path(args.out), tuple(args.tables))
+    print(f"wrote {args.out}")
     return 0
 
 

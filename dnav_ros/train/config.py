@@ -28,6 +28,8 @@ class TrainConfig:
     entropy_loss_scale: float = 1e-3
     value_loss_scale: float = 1.0
     grad_norm_clip: float = 5.0
+    threads: int = 1  # torch/numba threads: on a shared 2-core machine more threads spin and
+    # thrash (observed here: a 64-env observation 27x slower with 2 OpenMP threads under load)
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
 

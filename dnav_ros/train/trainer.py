@@ -99,6 +99,14 @@ class DNavPPO(PPO):
         self.last_checkpoint = time.monotonic()
 
 
+def set_threads(threads: int) -> None:
+    """Intra-op threads of torch and of the numba ray caster."""
+    import numba
+
+    torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+
 def build(
     tcfg: TrainConfig,
     run: Path,
@@ -171,6 +179,7 @@ def train(
     network configurations are adopted. ``resume``: continue ``run/`` where it stopped.
     """
     run.mkdir(parents=True, exist_ok=True)
+    set_threads(tcfg.threads)
     pcfg = ncfg = None
     start_step = 0
     source = run / CHECKPOINT if resume else init

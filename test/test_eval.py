@@ -1,0 +1,47 @@
+"""dnav eval / benchmark: the protocol runs the episodes it says, on worlds never trained on."""
+
+import json
+
+import torch
+
+from dnav_ros.eval.baselines import PotentialField
+from dnav_ros.eval.benchmark import NOT_TRAINED, Row, run_row, write_markdown
+from dnav_ros.eval.evaluate import evaluate, scenario_for_eval
+from dnav_ros.perception import PerceptionConfig
+from dnav_ros.train.config import EVAL_SEED_BASE, TrainConfig
+
+
+def test_evaluation_worlds_are_not_training_worlds():
+    assert TrainConfig().seed < EVAL_SEED_BASE
+
+
+def test_potential_field_flies_the_empty_arena():
+    sim = scenario_for_eval("empty")
+    result = evaluate(PotentialField(PerceptionConfig()), sim, episodes=2, seed=0)
+    assert result["success"] == 1.0 and result["collision"] == 0.0
+    assert 1.0 < result["mean_speed"] <= sim.vehicle.max_speed
+
+
+def test_each_env_counts_its_first_episode_only():
+    # A controller that stops dead times out at the horizon; every rate is over 3 episodes.
+    sim = scenario_for_eval("empty")
+    import dataclasses
+
+    sim = dataclasses.replace(sim, horizon=20)
+
+    def hover(obs):
+        return torch.zeros(obs.state.shape[0], 3)
+
+    result = evaluate(hover, sim, episodes=3, seed=0)
+    assert result["timeout"] == 1.0 and result["success"] == 0.0
+
+
+def test_untrained_rows_are_reported_not_filled(tmp_path):
+    row = Row("III", "Top-6", "medium_dynamic", model="builtin:no_such_model")
+    result = run_row(row, episodes=1, seeds=[0])
+    assert result["status"] == NOT_TRAINED
+    out = tmp_path / "results.md"
+    write_markdown([result], out, 1, [0])
+    text = out.read_text()
+    assert f"*{NOT_TRAINED}*" in text and "Top-6" in text
+    json.dumps(result)
