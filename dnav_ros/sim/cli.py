@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     b.add_argument("--steps", type=int, default=40, help="steps per timed run")
     b.add_argument("--repeats", type=int, default=5, help="timed runs (the median is reported)")
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads")
     b.add_argument("--json", action="store_true", help="print one JSON line")
     b.set_defaults(func=_bench)
 
@@ -59,6 +60,8 @@ def _bench(args: argparse.Namespace) -> int:
     from dnav_ros.sim.config import load_scenario
     from dnav_ros.sim.env import NavEnv
 
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
     cfg = load_scenario(args.scenario)
     lidar = cfg.lidar
     if args.rays is not None:
@@ -111,6 +114,9 @@ def _bench(args: argparse.Namespace) -> int:
         "device": str(env.device),
         "load_avg_1m": round(os.getloadavg()[0], 2),  # other jobs on the machine skew timings
         "threads": torch.get_num_threads(),
+        # torch's OpenMP threads spin while idle unless PASSIVE: on a busy machine that costs
+        # about 3x (docs/simulator.md).
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
     }
     if args.json:
         print(json.dumps(report))
