@@ -232,7 +232,7 @@ def test_parameters_from_yaml(ros, model, tmp_path):
     node = ros.add(NavigatorNode(context=ros.context, cli_args=args))
     assert node.cfg.rate_hz == 10.0 and node.cfg.stale_timeout == 0.5
     assert node.cfg.lidar_extrinsic == (0.1, 0.0, -0.05, 0.0, 0.0, 3.14159)
-    assert node.timer.timer_period_ns == 100_000_000
+    assert node.cfg.period == 0.1
     described = node.describe_parameters(["model", "max_speed", "lidar_extrinsic"])
     assert all(d.description and d.read_only for d in described)
 

@@ -25,20 +25,18 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
+from dnav_ros.nodes.msgs import seconds_stamp, stamp_seconds
 from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore, TickResult
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import read_xyz
 from dnav_ros.perception import quaternion_to_matrix, rotate_z
 from dnav_ros.policy import load_policy
 
-
-def stamp_seconds(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def seconds_stamp(seconds: float) -> Time:
-    ns = round(seconds * 1e9)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+CHECKS_PER_PERIOD = 4
+CLOUD_GRACE = 1.25  # periods from a cloud tick to the fallback timer tick
+CLOUD_SPACING = 0.9  # periods at least between two cloud ticks
+ODOM_WATCHDOG = 1.5  # odom mode: periods without odometry before the timer ticks
+TIMER_SLACK = 1e-4  # s: a check this close to the due time ticks (timer jitter)
 
 
 class NavigatorNode(Node):
@@ -59,8 +57,12 @@ class NavigatorNode(Node):
         self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
         self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
-        self.timer = self.create_timer(self.cfg.period, self._on_timer)
+        # A check timer at CHECKS_PER_PERIOD x rate_hz rather than one timer at rate_hz, so that a
+        # tick's due time can follow the clouds (see _schedule) without racing them.
+        self.timer = self.create_timer(self.cfg.period / CHECKS_PER_PERIOD, self._on_timer)
         self.last_tick: float | None = None  # node-clock seconds
+        self.last_tick_from_input = False
+        self.next_due: float | None = None
         self.input_stamp = 0.0  # newest header stamp seen, seconds
         self.decode_ms = 0.0
         self.ticks = 0
@@ -76,15 +78,34 @@ class NavigatorNode(Node):
         self.get_logger().warning(text, throttle_duration_sec=self.cfg.warn_period)
 
     def _maybe_tick_on_input(self) -> None:
-        """Timer mode: a new cloud in the history is acted on at once (the timer restarts from
-        here), unless a tick ran less than half a period ago (clouds faster than rate_hz)."""
+        """Timer mode: a new cloud in the history is acted on at once. Not twice within one
+        period after another cloud tick (caps the rate for clouds faster than rate_hz), but
+        right after a timer tick, whose phase is not the clouds'."""
         cfg = self.cfg
         if cfg.tick_source != "timer" or not cfg.tick_on_cloud:
             return
-        if self.last_tick is not None and self._now() - self.last_tick < 0.5 * cfg.period:
-            return
-        self.timer.reset()
-        self._tick()
+        now = self._now()
+        if self.last_tick is not None:
+            spacing = CLOUD_SPACING if self.last_tick_from_input else 0.5
+            if now - self.last_tick < spacing * cfg.period:
+                return
+        self._tick(now, from_input=True)
+
+    def _schedule(self, now: float, from_input: bool) -> None:
+        """When the timer ticks next. After a cloud tick: a little over one period later, so the
+        next cloud (due one period later, give or take jitter) wins the race and clouds at
+        rate_hz drive every tick; the timer ticks between slower clouds (10 Hz Mid-360) and
+        keeps zero commands flowing when inputs stop. Timer ticks follow a fixed schedule (no
+        drift). In odom mode the timer is only that watchdog."""
+        period = self.cfg.period
+        if self.cfg.tick_source == "odom":
+            self.next_due = now + ODOM_WATCHDOG * period
+        elif from_input:
+            self.next_due = now + CLOUD_GRACE * period
+        elif self.next_due is None or self.next_due + period <= now:
+            self.next_due = now + period
+        else:
+            self.next_due += period
 
     # ---------------------------------------------------------------------- callbacks
     def _on_cloud(self, msg: PointCloud2) -> None:
@@ -121,7 +142,7 @@ class NavigatorNode(Node):
             self._warn(f"odometry dropped: {exc}")
             return
         if self.cfg.tick_source == "odom":
-            self._tick()
+            self._tick(self._now(), from_input=True)
         elif pushed:
             self._maybe_tick_on_input()
 
@@ -142,20 +163,14 @@ class NavigatorNode(Node):
         self._set_targets(msg.poses, msg.header.frame_id, "waypoints")
 
     def _on_timer(self) -> None:
-        # In odom mode the timer is only the watchdog that keeps zero commands flowing when
-        # odometry stops; in timer mode a cloud-triggered tick restarted it.
-        if (
-            self.cfg.tick_source == "odom"
-            and self.last_tick is not None
-            and self._now() - self.last_tick < 1.5 * self.cfg.period
-        ):
-            return
-        self._tick()
+        now = self._now()
+        if self.next_due is None or now >= self.next_due - TIMER_SLACK:
+            self._tick(now, from_input=False)
 
     # --------------------------------------------------------------------------- tick
-    def _tick(self) -> None:
-        now = self._now()
-        self.last_tick = now
+    def _tick(self, now: float, from_input: bool) -> None:
+        self.last_tick, self.last_tick_from_input = now, from_input
+        self._schedule(now, from_input)
         try:
             result = self.core.tick(now)
         except Exception as exc:
