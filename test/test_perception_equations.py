@@ -14,6 +14,7 @@ from dnav_ros.perception import (
     quaternion_to_matrix,
     way_goal_state,
 )
+from dnav_ros.perception.frames import yaw_matrix
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
 
@@ -187,7 +188,7 @@ def test_eq8_way_goal_state():
     psi0 = torch.tensor([math.atan2(4.0, 3.0)])
     vel = torch.tensor([[0.0, 2.0, 0.5]])
     acc = torch.tensor([[1.0, 0.0, 0.0]])
-    s = way_goal_state(pos, vel, acc, target, torch.tensor([False]), psi0, 3.0)[0]
+    s = way_goal_state(pos, vel, acc, target, torch.tensor([False]), yaw_matrix(psi0), 3.0)[0]
     norm = math.sqrt(26.0)
     assert s[:3].tolist() == pytest.approx([5 / norm, 0.0, 1 / norm], abs=1e-6)
     assert s[3].item() == pytest.approx(5.0)

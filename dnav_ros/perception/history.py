@@ -88,10 +88,9 @@ class ScanHistory:
         if valid is not None:
             keep &= valid
         if self.compact and self.batch_size == 1:
-            # index_select along the last dim of a 2-D tensor: ~20x faster than on the 3-D view.
-            levelled = levelled[0].index_select(1, keep[0].nonzero().squeeze(1))[None]
-            keep = None
-        else:
+            self._push_one(levelled[0], keep[0], position[0], scanned, reset)
+            return
+        if not self.compact:
             levelled = levelled.masked_fill_(~keep[:, None, :], FAR)
         n = levelled.shape[2]
 
@@ -103,10 +102,7 @@ class ScanHistory:
         self.head = torch.where(advance, (self.head + 1) % self.cfg.history, self.head)
         if self.compact:
             self._fit(n, take, fill)
-        if keep is None:
-            count = torch.full((self.batch_size,), n, device=self.device)
-        else:
-            count = keep.sum(1)
+        count = keep.sum(1)
 
         # The newest scan into the head slot of every env that took one, ...
         env = take.nonzero().squeeze(1)
@@ -122,6 +118,33 @@ class ScanHistory:
             self.counts[fill] = count[fill][:, None]
             self.positions[fill] = position[fill][:, None]
         self.filled |= take
+
+    def _push_one(
+        self,
+        levelled: Tensor,
+        keep: Tensor,
+        position: Tensor,
+        scanned: Tensor | None,
+        reset: Tensor | None,
+    ) -> None:
+        """The onboard case (one env, clouds of any size): the scan compacted to the points
+        that can matter, written with plain slicing (no per-env index tensors)."""
+        if scanned is not None and not bool(scanned[0]):
+            return
+        # index_select along the last dim of a 2-D tensor: ~20x faster than on a 3-D view.
+        points = levelled.index_select(1, keep.nonzero().squeeze(1))
+        n = points.shape[1]
+        fresh = not bool(self.filled[0]) or (reset is not None and bool(reset[0]))
+        head = int(self.head[0]) if fresh else (int(self.head[0]) + 1) % self.cfg.history
+        take = torch.ones(1, dtype=torch.bool, device=self.device)
+        self.head[0] = head
+        self._fit(n, take, torch.tensor([fresh], device=self.device))
+        slots = slice(None) if fresh else head
+        self.points[0, slots, :, :n] = points
+        self.points[0, slots, :, n:] = FAR
+        self.counts[0, slots] = n
+        self.positions[0, slots] = position
+        self.filled[0] = True
 
     def _fit(self, n: int, take: Tensor, fill: Tensor) -> None:
         """Size the buffer to the largest scan that will be in the window after this push.

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import torch
 from torch import Tensor
 
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.perception.frames import reference_yaw, rotate_z
+from dnav_ros.perception.frames import reference_yaw, rotate_z, yaw_matrix
 from dnav_ros.perception.history import ScanHistory
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
@@ -60,10 +61,12 @@ def observe(
     idx = order[:, :, None, None]
     sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))
     mask = samples.mask.gather(1, idx.expand(b, t, k, s))
-    # [B,T,K,S,3] -> [B,K,T,S,3], rotated into the goal-aligned frame (eq. 2's R_z(-psi_0)).
-    sampled = rotate_z(sampled.transpose(1, 2).reshape(b, k * t * s, 3), -psi0)
+    # [B,T,K,S,3] -> [B,K,T,S,3], rotated into the goal-aligned frame (eq. 2's R_z(-psi_0)):
+    # row vectors times R_z(psi_0), the matrix the state of eq. 8 uses too.
+    yaw = yaw_matrix(psi0)
+    sampled = torch.bmm(sampled.transpose(1, 2).reshape(b, k * t * s, 3), yaw)
     state = way_goal_state(
-        position, velocity, acceleration, target, target_is_final, psi0, cfg.max_speed
+        position, velocity, acceleration, target, target_is_final, yaw, cfg.max_speed
     )
     return Observation(
         depth, sampled.reshape(b, k, t, s, 3), mask.transpose(1, 2), state, psi0, selected, bins
@@ -76,6 +79,6 @@ def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor
     Scaled by v_max (Sec. III.F), with the norm clamped to v_max too: three axes at full scale
     would otherwise ask for sqrt(3) v_max.
     """
-    v = rotate_z(action.clamp(-1.0, 1.0) * max_speed, psi0)
+    v = rotate_z(action.clamp(-1.0, 1.0) * max_speed, psi0)  # goal-aligned -> ENU
     speed = v.norm(dim=-1, keepdim=True)
     return v * (max_speed / speed.clamp_min(max_speed))
