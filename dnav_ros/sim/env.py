@@ -241,7 +241,7 @@ class NavEnv:
         scanned = (self.steps + self.phase) % self.scan_every == 0
         self._cast(scanned)
         done_t = self._t(done, torch.bool)
-        terminal_depth = self._current_depth(done_t) if done.any() else None
+        terminal_depth = self._current_depth(done) if done.any() else None
         self.speed_sum += v.velocity.norm(dim=-1)
         episodes = self._episode_metrics(done, collision, out, truncated, reached, crossed)
         partial = sum(terms.values())  # safety and clearance are added once D_t is known
@@ -306,18 +306,17 @@ class NavEnv:
         self.ring_stage[second] = 2
         return first, second
 
-    def _current_depth(self, envs: Tensor) -> Tensor:
-        """D_t [n,H,W] of the envs in ``envs``: their latest scan, seen from the current pose.
-
-        A one-frame perception pass over just these envs (D_t does not depend on older frames).
-        """
-        n = int(envs.sum())
+    def _current_depth(self, done: np.ndarray) -> Tensor:
+        """D_t [n,H,W] of the envs in bool mask ``done``: their latest scan, seen from the
+        current pose. A one-frame perception pass over just these envs (D_t does not depend on
+        older frames)."""
+        ids = np.flatnonzero(done)
+        envs = self._t(done, torch.bool)
         one = dataclasses.replace(self.pcfg, history=1)
-        hist = ScanHistory(one, n, max_points=self.cfg.lidar.n_rays, device=self.device)
-        lidar = self.lidar
+        hist = ScanHistory(one, len(ids), max_points=self.cfg.lidar.n_rays, device=self.device)
         hist.push(
-            self._t(lidar.points)[envs],
-            self._t(lidar.valid, torch.bool)[envs],
+            self._t(self.lidar.points[ids]),
+            self._t(self.lidar.valid[ids], torch.bool),
             self.scan_rotation[envs],
             self.scan_position[envs],
         )
