@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dnav_ros.sim.config import LidarConfig, VehicleConfig, WorldConfig, load_scenario
+from dnav_ros.sim.config import PRESETS, LidarConfig, VehicleConfig, WorldConfig, load_scenario
 from dnav_ros.sim.lidar import Lidar, scan_pattern
 from dnav_ros.sim.vehicle import Vehicle, attitude
 from dnav_ros.sim.world import World
@@ -24,17 +24,7 @@ def _edge(p: np.ndarray, size: tuple[float, float, float], inset: float) -> int:
     raise AssertionError(f"{p} is on no edge")
 
 
-@pytest.mark.parametrize(
-    "scenario",
-    [
-        "empty",
-        "dense_static",
-        "simple_dynamic",
-        "medium_dynamic",
-        "complex_dynamic",
-        "ring_crossing",
-    ],
-)
+@pytest.mark.parametrize("scenario", PRESETS)
 def test_presets_start_and_goal_on_different_edges_clear_of_obstacles(scenario: str) -> None:
     cfg = load_scenario(scenario)
     b = 8

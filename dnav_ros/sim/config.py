@@ -137,6 +137,7 @@ PRESETS = (
     "medium_dynamic",
     "complex_dynamic",
     "ring_crossing",
+    "medium_dynamic_noisy",
 )
 
 
