@@ -124,9 +124,10 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
 
 
 def qos_from_dicts(profiles: list[dict[str, Any]]) -> QoSProfile:
-    """What to play a topic with: reliable/transient-local only if every recorded publisher
-    offered it (as ros2 bag play adapts)."""
-    reliable = bool(profiles) and all(p.get("reliability") == 1 for p in profiles)
+    """What to play a topic with: best effort only if a recorded publisher offered only that
+    (reliable is what every subscriber accepts), transient-local only if all of them offered it
+    (as ros2 bag play adapts)."""
+    reliable = all(p.get("reliability") == 1 for p in profiles)
     latched = bool(profiles) and all(p.get("durability") == 1 for p in profiles)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,

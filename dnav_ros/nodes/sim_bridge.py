@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -261,7 +260,11 @@ class SimBridgeNode(Node):
         if self.done:
             return
         if not self.started:
-            if self.cmd_sub.get_publisher_count() > 0 and self.odom_pub.get_subscription_count():
+            listening = (self.odom_pub, self.cloud_pub,
+                         self.path_pub if self.env.cfg.way_goal else self.goal_pub)
+            if self.cmd_sub.get_publisher_count() and all(
+                p.get_subscription_count() for p in listening
+            ):
                 self.started = True
                 self._new_episode()
             return
@@ -270,6 +273,7 @@ class SimBridgeNode(Node):
             # The first messages can beat discovery on the navigator's side: offer the tick's
             # odometry once more (a duplicate stamp changes nothing there).
             self.resent = True
+            self._publish_targets()
             self._publish_odom()
         elif waited > self.cfg.lock_step_timeout:
             self.get_logger().warning(
@@ -328,28 +332,8 @@ class SimBridgeNode(Node):
             self.done = True
 
 
-def warm_up_simulator() -> None:
-    """Load the compiled ray-casting kernels before the DDS participant exists.
-
-    Measured here: when another participant is discovered while this process loads the numba
-    kernels (several seconds, the first NavEnv), this participant never learns of the other's
-    endpoints (the other side does see ours), so a lock-step loop never starts. Loading them
-    first, with a throw-away environment, avoids that window.
-    """
-    from dnav_ros.sim.config import load_scenario
-    from dnav_ros.sim.env import NavEnv
-
-    torch.set_num_threads(1)
-    env = NavEnv(load_scenario("empty"), batch_size=1, seed=0, device="cpu")
-    env.reset()
-    env.step(torch.zeros(1, 3))
-
-
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``sim_bridge`` (also ``ros2 run dnav_ros sim_bridge``)."""
-    argv = list(args) if args is not None else sys.argv
-    if "mode:=replay" not in argv:
-        warm_up_simulator()
     rclpy.init(args=args)
     node = None
     try:

@@ -1,0 +1,133 @@
+"""``dnav demo-flight``: sim_bridge and navigator as two processes over DDS fly one episode.
+
+Lock-step, so the flight is the same on a fast or a loaded machine; this process listens to
+the navigator's ``~/status`` for timings and the bridge's ``~/episode`` for the outcome, then
+draws the top-down trajectory from the bridge's ``trajectory_out`` file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def node_command(node: str, *params: str) -> list[str]:
+    args = [sys.executable, "-m", "dnav_ros.cli", "run", node, "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return args
+
+
+def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: int,
+                timeout: float) -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from dnav_ros.dds import isolate_dds
+    from dnav_ros.eval.tick_bench import open_policy
+
+    isolate_dds()
+    policy, label = open_policy(model)
+    traj_file = Path(tempfile.mkdtemp(prefix="dnav-demo-")) / "episode.npz"
+    env = dict(os.environ)
+    nav_cmd = node_command(
+        "navigator", f"model:={policy.path}", f"max_speed:={policy.perception.max_speed}",
+        "use_sim_time:=true", "tick_source:=odom")
+    nav = subprocess.Popen([*nav_cmd, "--log-level", "warn"], env=env)
+    bridge = subprocess.Popen(node_command(
+        "sim_bridge", f"scenario:={scenario}", f"seed:={seed}", f"horizon:={horizon}",
+        "lock_step:=true", "episodes:=1", f"trajectory_out:={traj_file}"), env=env)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("demo_flight", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    ticks: dict[str, list[float]] = {"perception_ms": [], "policy_ms": [], "push_ms": []}
+    episode: list[dict] = []
+
+    def on_status(msg: DiagnosticArray) -> None:
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        if values.get("state") == "navigating":
+            for key, store in ticks.items():
+                store.append(float(values[key]))
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(DiagnosticArray, "navigator/status", on_status, 100)
+    node.create_subscription(String, "sim_bridge/episode",
+                             lambda m: episode.append(json.loads(m.data)), latched)
+    start = time.monotonic()
+    try:
+        while bridge.poll() is None and time.monotonic() - start < timeout:
+            executor.spin_once(timeout_sec=0.1)
+            if nav.poll() is not None:
+                raise RuntimeError(f"navigator exited with {nav.returncode}")
+        wall = time.monotonic() - start
+    finally:
+        for proc in (bridge, nav):
+            proc.terminate()
+        for proc in (bridge, nav):
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if not traj_file.exists():
+        return {"outcome": None, "error": "no episode finished", "wall_s": round(wall, 2)}
+    data = np.load(traj_file)
+    record = episode[-1] if episode else json.loads(str(data["record"]))
+    png = plot_trajectory(data, record, out, label)
+    timing = {f"{k}_median": round(statistics.median(v), 3) for k, v in ticks.items() if v}
+    return {**record, "model": label, "wall_s": round(wall, 2), "png": str(png), **timing}
+
+
+def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, label: str
+                    ) -> Path:
+    """Top-down view: obstacles as flown at the end, trajectory, start and goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon
+
+    fig, ax = plt.subplots(figsize=(8, 8))
+    for cx, cy, _, hx, hy, _, c, s in data["boxes"]:
+        corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        ax.add_patch(Polygon(corners @ np.array([[c, -s], [s, c]]).T + (cx, cy), color="0.4",
+                             lw=0))
+    for cx, cy, _, _, r in data["cylinders"]:
+        ax.add_patch(Circle((cx, cy), r, color="0.4", lw=0))
+    for row in data["capsules"]:
+        ax.plot([row[0], row[3]], [row[1], row[4]], color="tab:orange", lw=1)
+    traj = data["trajectory"]
+    ax.plot(traj[:, 0], traj[:, 1], color="tab:blue", lw=1.5, label="trajectory")
+    ax.plot(*data["start"][:2], "o", color="tab:blue", label="start")
+    ax.plot(*data["goal"][:2], "*", ms=15, color="gold", mec="k", label="goal")
+    size = data["size"]
+    ax.set_xlim(0, size[0])
+    ax.set_ylim(0, size[1])
+    ax.set_aspect("equal")
+    dist = record.get("min_distance_m", math.nan)
+    ax.set_title(f"{record.get('scenario')} seed {record.get('seed')}: {record.get('outcome')} "
+                 f"in {record.get('time_s')} s, min distance {dist} m\nmodel: {label}",
+                 fontsize=10)
+    ax.legend(loc="lower left")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out

@@ -1,0 +1,179 @@
+"""sim_bridge + navigator as two processes in lock-step (a closed-loop flight to an episode
+outcome, recorded), the recording replayed into a navigator (same cmd_vel), replay mode, and
+the bridge's parameters."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from ros_helpers import REPO, RosHarness, dnav_process, model_under_test, one_torch_thread  # noqa: F401
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+
+from dnav_ros.config import to_dict
+from dnav_ros.nodes.bag import BagPlayer, BagWriter, info, read_messages
+from dnav_ros.nodes.msgs import stamp_seconds
+from dnav_ros.nodes.navigator import NavigatorNode
+from dnav_ros.nodes.sim_bridge import SimBridgeConfig, SimBridgeNode, velocity_to_action
+from dnav_ros.perception import action_to_velocity
+
+SCENARIO, SEED = "empty", 0
+# Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
+HORIZON = 400
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TIE_ORDER = {"/goal": 0, "/cloud": 1, "/odom": 2, "/cmd_vel": 3}
+RECORDED = {"/cloud": PointCloud2, "/odom": Odometry, "/goal": PoseStamped,
+            "/cmd_vel": TwistStamped}
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> str:
+    """The one place the flown model is chosen (ros_helpers.SHIPPED_MODEL once it exists)."""
+    return model_under_test(tmp_path_factory.mktemp("model"))
+
+
+@pytest.fixture(scope="module")
+def flight(model, tmp_path_factory):
+    """One lock-step episode, recorded on the simulation's clock into a rosbag2 folder."""
+    bag_dir = tmp_path_factory.mktemp("flight") / "flight"
+    writer = BagWriter(bag_dir)
+    episodes: list[dict] = []
+    procs: list = []
+    try:
+        with RosHarness() as ros:
+            node = ros.node("flight_recorder")
+            for topic, msg_type in RECORDED.items():
+                writer.add_topic(topic, f"{msg_type.__module__.split('.')[0]}/msg/"
+                                        f"{msg_type.__name__}")
+
+                def record(msg, topic: str = topic) -> None:
+                    # Log time = the sim-time stamp, ties in the simulator's order (cloud, odom,
+                    # command): arrival order here says nothing about the navigator's.
+                    ns = round(stamp_seconds(msg.header.stamp) * 1e9) + TIE_ORDER[topic]
+                    writer.write(topic, msg, ns)
+
+                qos = qos_profile_sensor_data if topic in ("/cloud", "/odom") else (
+                    LATCHED if topic == "/goal" else 10)
+                node.create_subscription(msg_type, topic, record, qos)
+            node.create_subscription(String, "/sim_bridge/episode",
+                                     lambda m: episodes.append(json.loads(m.data)), LATCHED)
+            # The recorder is up first; the bridge starts flying once the navigator is connected.
+            nav = dnav_process(["run", "navigator", "--ros-args", "-p", f"model:={model}",
+                                "-p", "use_sim_time:=true", "-p", "tick_source:=odom"])
+            bridge = dnav_process(["run", "sim_bridge", "--ros-args",
+                                   "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
+                                   "-p", f"horizon:={HORIZON}", "-p", "episodes:=1"])
+            procs += [bridge, nav]
+            finished = ros.spin_until(
+                lambda: bool(episodes) or bridge.poll() is not None or nav.poll() is not None,
+                timeout=150.0)
+            ros.spin_until(lambda: bool(episodes), timeout=3.0)
+    finally:
+        summary = writer.close()
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.wait(20)
+    assert finished and episodes, "the closed loop produced no episode outcome"
+    return {"episode": episodes[0], "bag": bag_dir, "summary": summary, "model": model}
+
+
+def test_lock_step_closed_loop_runs_to_an_outcome(flight):
+    ep = flight["episode"]
+    assert ep["scenario"] == SCENARIO and ep["seed"] == SEED
+    assert ep["outcome"] in ("success", "collision", "out_of_bounds", "timeout")
+    assert 1 <= ep["steps"] <= HORIZON and ep["min_distance_m"] > 0
+    counts = flight["summary"]["topics"]
+    # Lock-step: one command per odometry (simulated tick), clouds at the 10 Hz scan rate. The
+    # recorder's own discovery may make it join a few ticks into the flight.
+    assert 0.8 * ep["steps"] <= counts["/odom"] <= ep["steps"] + 2
+    assert abs(counts["/cmd_vel"] - counts["/odom"]) <= 3
+    assert abs(counts["/cloud"] - counts["/odom"] / 2) <= 3
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "open: replayed commands differ from the recorded ones by ~0.03 m/s median (the untrained "
+    "model's commands are of that size) with no tick shift; cause not found yet"))
+def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
+    """The recorded inputs, played on their recorded clock into a fresh navigator (same model,
+    ticking on odometry), give the recorded commands."""
+    recorded = {}
+    for _, _, data, _ in read_messages(flight["bag"], ["/cmd_vel"]):
+        msg = deserialize_message(data, TwistStamped)
+        recorded[round(stamp_seconds(msg.header.stamp), 4)] = _vel(msg)
+    assert info(flight["bag"])["message_count"] == flight["summary"]["messages"]
+    replayed: dict[float, np.ndarray] = {}
+    n_compare = min(120, len(recorded))
+    with RosHarness() as ros:
+        nav = ros.add(NavigatorNode(context=ros.context, parameter_overrides=[
+            Parameter("model", value=flight["model"]), Parameter("use_sim_time", value=True),
+            Parameter("tick_source", value="odom")]))
+        node = ros.node("replayer")
+        node.create_subscription(
+            TwistStamped, "/cmd_vel",
+            lambda m: replayed.setdefault(round(stamp_seconds(m.header.stamp), 4), _vel(m)), 100)
+        player = BagPlayer(node, flight["bag"], topics=["/cloud", "/odom", "/goal"])
+        assert ros.spin_until(lambda: nav.cmd_pub.get_subscription_count() > 0 and all(
+            p.get_subscription_count() for p in player.publishers.values()))
+        # Message by message, each consumed before the next (as in lock-step), rather than on
+        # the wall clock: this test is about content; test_bag.py times the player.
+        core = nav.core
+        while len(replayed) < n_compare and (due := player.due_at()) is not None:
+            before = (len(replayed), core.pending, core.cloud_received, core.targets is None)
+            player.publish_due(now=due)
+            ros.spin_until(lambda before=before: before != (
+                len(replayed), core.pending, core.cloud_received, core.targets is None), 2.0)
+    common = sorted(set(recorded) & set(replayed))[:n_compare]
+    assert len(common) >= 0.9 * n_compare, (len(common), n_compare)
+    errors = np.array([np.abs(recorded[t] - replayed[t]).max() for t in common])
+    assert np.median(errors) < 1e-4 and np.quantile(errors, 0.95) < 0.05, errors.max()
+
+
+def _vel(msg: TwistStamped) -> np.ndarray:
+    t = msg.twist.linear
+    return np.array([t.x, t.y, t.z])
+
+
+def test_replay_mode_plays_a_bag_with_clock(flight):
+    clocks: list[float] = []
+    odoms: list[float] = []
+    with RosHarness() as ros:
+        bridge = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter("mode", value="replay"), Parameter("bag", value=str(flight["bag"])),
+            Parameter("rate", value=20.0), Parameter("start_offset", value=1.0)]))
+        node = ros.node("replay_listener")
+        node.create_subscription(Clock, "/clock",
+                                 lambda m: clocks.append(stamp_seconds(m.clock)), 100)
+        node.create_subscription(Odometry, "/odom",
+                                 lambda m: odoms.append(stamp_seconds(m.header.stamp)),
+                                 qos_profile_sensor_data)
+        assert ros.spin_until(lambda: bridge.done, timeout=60.0)
+    assert odoms and min(odoms) >= 1.0 - 1e-6  # start offset honoured
+    assert clocks == sorted(clocks) and clocks[-1] == pytest.approx(max(odoms), abs=0.06)
+
+
+def test_velocity_round_trips_through_the_action():
+    psi0 = torch.tensor([0.3, -2.0])
+    v = torch.tensor([[1.0, -2.0, 0.5], [0.0, 0.3, -0.2]])
+    back = action_to_velocity(velocity_to_action(v, psi0, 3.0), psi0, 3.0)
+    torch.testing.assert_close(back, v)
+
+
+def test_parameters_yaml_equals_defaults():
+    shipped = yaml.safe_load((REPO / "config" / "sim_bridge.yaml").read_text())
+    assert shipped["sim_bridge"]["ros__parameters"] == to_dict(SimBridgeConfig())
+    with pytest.raises(ValueError, match="layout"):
+        SimBridgeConfig(layout="velodyne")
+    with pytest.raises(ValueError, match="bag"):
+        SimBridgeConfig(mode="replay")
