@@ -38,6 +38,8 @@ setup(
         "console_scripts": [
             "dnav = dnav_ros.cli:main",
             "mavlink_bridge = dnav_ros.nodes.mavlink_bridge:main",
+            "navigator = dnav_ros.nodes.navigator:main",
+            "sim_bridge = dnav_ros.nodes.sim_bridge:main",
         ],
     },
 )
