@@ -73,7 +73,8 @@ def flight(model, tmp_path_factory):
                                 "-p", "use_sim_time:=true", "-p", "tick_source:=odom"])
             bridge = dnav_process(["run", "sim_bridge", "--ros-args",
                                    "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
-                                   "-p", f"horizon:={HORIZON}", "-p", "episodes:=1"])
+                                   "-p", f"horizon:={HORIZON}", "-p", "episodes:=1",
+                                   "-p", "min_subscribers:=2"])
             procs += [bridge, nav]
             finished = ros.spin_until(
                 lambda: bool(episodes) or bridge.poll() is not None or nav.poll() is not None,
@@ -96,15 +97,12 @@ def test_lock_step_closed_loop_runs_to_an_outcome(flight):
     assert 1 <= ep["steps"] <= HORIZON and ep["min_distance_m"] > 0
     counts = flight["summary"]["topics"]
     # Lock-step: one command per odometry (simulated tick), clouds at the 10 Hz scan rate. The
-    # recorder's own discovery may make it join a few ticks into the flight.
-    assert 0.8 * ep["steps"] <= counts["/odom"] <= ep["steps"] + 2
+    # bridge waited for the recorder, whose reverse discovery may still lag a few ticks.
+    assert 0.95 * ep["steps"] <= counts["/odom"] <= ep["steps"] + 2
     assert abs(counts["/cmd_vel"] - counts["/odom"]) <= 3
     assert abs(counts["/cloud"] - counts["/odom"] / 2) <= 3
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open: replayed commands differ from the recorded ones by ~0.03 m/s median (the untrained "
-    "model's commands are of that size) with no tick shift; cause not found yet"))
 def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
     """The recorded inputs, played on their recorded clock into a fresh navigator (same model,
     ticking on odometry), give the recorded commands."""
@@ -126,14 +124,29 @@ def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
         player = BagPlayer(node, flight["bag"], topics=["/cloud", "/odom", "/goal"])
         assert ros.spin_until(lambda: nav.cmd_pub.get_subscription_count() > 0 and all(
             p.get_subscription_count() for p in player.publishers.values()))
-        # Message by message, each consumed before the next (as in lock-step), rather than on
-        # the wall clock: this test is about content; test_bag.py times the player.
+        # Message by message, each handled by the navigator before the next is sent (as in
+        # lock-step), rather than on the wall clock: this test is about content, test_bag.py and
+        # the replay-mode test below time the player.
         core = nav.core
+
+        def consumed(topic: str, stamp: float) -> bool:
+            """The navigator has handled this message (its callbacks ran)."""
+            if topic == "/cloud":
+                pending = core.pending is not None and abs(core.pending.stamp - stamp) < 1e-6
+                return pending or (core.cloud_stamp is not None
+                                   and abs(core.cloud_stamp - stamp) < 1e-6)
+            if topic == "/odom":
+                return (core.motion.stamp is not None and abs(core.motion.stamp - stamp) < 1e-6
+                        and nav.ticks > ticks)
+            return core.targets is not None
+
         while len(replayed) < n_compare and (due := player.due_at()) is not None:
-            before = (len(replayed), core.pending, core.cloud_received, core.targets is None)
+            topic, _, _, log_ns = player.peek()
+            ticks = nav.ticks
             player.publish_due(now=due)
-            ros.spin_until(lambda before=before: before != (
-                len(replayed), core.pending, core.cloud_received, core.targets is None), 2.0)
+            stamp = round((log_ns - TIE_ORDER[topic]) * 1e-9, 9)
+            assert ros.spin_until(lambda t=topic, s=stamp: consumed(t, s), 5.0), (topic, stamp)
+        ros.spin_until(lambda: len(replayed) >= n_compare, 5.0)
     common = sorted(set(recorded) & set(replayed))[:n_compare]
     assert len(common) >= 0.9 * n_compare, (len(common), n_compare)
     errors = np.array([np.abs(recorded[t] - replayed[t]).max() for t in common])

@@ -378,6 +378,10 @@ class BagPlayer:
                 return
         self._next = None
 
+    def peek(self) -> tuple[str, str, bytes, int] | None:
+        """The next message (topic, type, data, log time ns) without publishing it."""
+        return self._next
+
     def due_at(self) -> float | None:
         """Monotonic time the next message is due, None when done."""
         if self._next is None:

@@ -179,6 +179,7 @@ class NavigatorCore:
         self.odom_frame: str | None = None
         self.odom_received: float | None = None
         self.cloud_received: float | None = None
+        self.cloud_stamp: float | None = None  # header stamp of the newest cloud in the history
         self.pending: PendingCloud | None = None
         self.targets: np.ndarray | None = None  # [M,3]: waypoints then the final goal
         self.active = 0
@@ -247,7 +248,7 @@ class NavigatorCore:
             points, rotation = cloud.points, pose.rotation
         with torch.inference_mode():
             self.history.push(points[None], None, rotation[None], position[None])
-        self.cloud_received = cloud.received
+        self.cloud_received, self.cloud_stamp = cloud.received, cloud.stamp
         self.pending = None
         self.push_ms += (time.perf_counter() - t0) * 1e3
 

@@ -63,7 +63,6 @@ class NavigatorNode(Node):
         self.last_tick: float | None = None  # node-clock seconds
         self.last_tick_from_input = False
         self.next_due: float | None = None
-        self.input_stamp = 0.0  # newest header stamp seen, seconds
         self.decode_ms = 0.0
         self.ticks = 0
         self.get_logger().info(
@@ -114,7 +113,6 @@ class NavigatorNode(Node):
             points = read_xyz(msg)
             self.decode_ms = (time.perf_counter() - t0) * 1e3
             stamp = stamp_seconds(msg.header.stamp)
-            self.input_stamp = max(self.input_stamp, stamp)
             pushed = self.core.on_cloud(self._now(), stamp, msg.header.frame_id, points)
         except Exception as exc:  # never crash on a bad message
             self._warn(f"cloud dropped: {exc}")
@@ -134,7 +132,6 @@ class NavigatorNode(Node):
                 rotation = quaternion_to_matrix(torch.as_tensor(quat, dtype=torch.float64))
                 twist = rotation.numpy() @ twist
             stamp = stamp_seconds(msg.header.stamp)
-            self.input_stamp = max(self.input_stamp, stamp)
             pushed = self.core.on_odom(
                 self._now(), stamp, msg.header.frame_id, position, quat, twist
             )
@@ -177,9 +174,10 @@ class NavigatorNode(Node):
             self._warn(f"tick failed, holding still: {exc}")
             result = self.core.hold("error", f"tick failed: {exc}", now)
         frame = self.core.odom_frame or ""
-        # Never older than the data it was computed from: a lock-step simulator waits for the
-        # command of its tick even if our /clock subscription lags behind its odometry.
-        stamp = seconds_stamp(max(now, self.input_stamp))
+        # Never older than the odometry it was computed from: a lock-step simulator waits for
+        # the command of its tick even if our /clock subscription lags behind its odometry.
+        odom_stamp = self.core.motion.stamp
+        stamp = seconds_stamp(now if odom_stamp is None else max(now, odom_stamp))
         cmd = TwistStamped()
         cmd.header.stamp, cmd.header.frame_id = stamp, frame
         cmd.twist.linear.x, cmd.twist.linear.y, cmd.twist.linear.z = (

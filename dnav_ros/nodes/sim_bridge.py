@@ -60,6 +60,9 @@ class SimBridgeConfig:
         5.0, "s (wall), sim lock-step: fly zero velocity for a tick whose command never came")
     cmd_timeout: float = field(
         0.5, "s (sim), free-running sim: an older command is replaced by zero velocity")
+    min_subscribers: int = field(
+        1, "sim lock-step: start once this many subscribers listen to odom and cloud (e.g. 2: "
+        "the navigator and a recorder)")
     horizon: int = field(0, "sim: steps per episode, 0: the scenario's")
     episodes: int = field(1, "sim: episodes to fly before stopping, 0: forever")
     exit_on_done: bool = field(True, "sim: shut the node down after the last episode")
@@ -263,8 +266,8 @@ class SimBridgeNode(Node):
             listening = (self.odom_pub, self.cloud_pub,
                          self.path_pub if self.env.cfg.way_goal else self.goal_pub)
             if self.cmd_sub.get_publisher_count() and all(
-                p.get_subscription_count() for p in listening
-            ):
+                p.get_subscription_count() >= self.cfg.min_subscribers for p in listening[:2]
+            ) and listening[2].get_subscription_count():
                 self.started = True
                 self._new_episode()
             return
