@@ -60,9 +60,9 @@ def untrained_model(folder: Path, max_speed: float = 3.0, seed: int = 0) -> str:
 class RosHarness:
     """A private rclpy context with one executor; nodes added to it spin together."""
 
-    def __init__(self) -> None:
+    def __init__(self, domain_id: int | None = None) -> None:
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        rclpy.init(context=self.context, domain_id=domain_id)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.nodes: list[Node] = []
 
@@ -97,8 +97,19 @@ class RosHarness:
         self.close()
 
 
-def dnav_process(args: Sequence[str], **kwargs: Any) -> subprocess.Popen:
+def own_domain(offset: int) -> int:
+    """A DDS domain of its own for one test module (this run's domain + offset): endpoints of
+    nodes that other modules destroyed a moment ago can linger in discovery and be counted as
+    matched, which breaks "wait until matched"."""
+    return (int(os.environ["ROS_DOMAIN_ID"]) + offset) % 232
+
+
+def dnav_process(args: Sequence[str], domain_id: int | None = None, **kwargs: Any
+                 ) -> subprocess.Popen:
     """``dnav ARGS`` in a child process with this test run's DDS isolation and domain."""
+    env = dict(os.environ)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
     return subprocess.Popen(
-        [sys.executable, "-m", "dnav_ros.cli", *args], env=dict(os.environ), cwd=REPO, **kwargs
+        [sys.executable, "-m", "dnav_ros.cli", *args], env=env, cwd=REPO, **kwargs
     )

@@ -13,7 +13,7 @@ from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Odometry
 from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
-from ros_helpers import RosHarness, dnav_process
+from ros_helpers import RosHarness, dnav_process, own_domain
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 
@@ -22,6 +22,7 @@ from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
 N = 30
+DOMAIN = own_domain(2)
 
 
 def sample_messages() -> list[tuple[str, object]]:
@@ -39,13 +40,13 @@ def sample_messages() -> list[tuple[str, object]]:
 def test_record_info_play_round_trip(tmp_path):
     messages = sample_messages()
     bag = tmp_path / "roundtrip"
-    with RosHarness() as ros:
+    with RosHarness(DOMAIN) as ros:
         node = ros.node("bag_source")
         pubs = {"/cloud": node.create_publisher(PointCloud2, "/cloud", qos_profile_sensor_data),
                 "/odom": node.create_publisher(Odometry, "/odom", 10),
                 "/note": node.create_publisher(String, "/note", 10)}
         recorder = dnav_process(["bag", "record", "/cloud", "/odom", "/note", "-o", str(bag),
-                                 "--max-messages", str(len(messages))],
+                                 "--max-messages", str(len(messages))], DOMAIN,
                                 stdout=subprocess.PIPE, text=True)
         assert ros.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()),
                               30.0), "recorder never subscribed"
@@ -88,14 +89,14 @@ def test_record_info_play_round_trip(tmp_path):
 
     # Play it back (fast) and receive every message byte for byte.
     received: dict[str, list] = {t: [] for t in pubs}
-    with RosHarness() as ros:
+    with RosHarness(DOMAIN) as ros:
         node = ros.node("bag_sink")
         for topic, msg_type in (("/cloud", PointCloud2), ("/odom", Odometry), ("/note", String)):
             qos = qos_profile_sensor_data if topic == "/cloud" else 10
             node.create_subscription(msg_type, topic,
                                      lambda m, t=topic: received[t].append(m), qos)
         player = dnav_process(["bag", "play", str(bag), "--rate", "2.0",
-                               "--wait-subscribers", "30"])
+                               "--wait-subscribers", "30"], DOMAIN)
         assert ros.spin_until(lambda: player.poll() is not None, 60.0)
         ros.spin_until(lambda: sum(map(len, received.values())) == len(messages), 5.0)
     for topic in pubs:

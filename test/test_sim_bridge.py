@@ -15,7 +15,14 @@ from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
-from ros_helpers import REPO, RosHarness, dnav_process, model_under_test, one_torch_thread  # noqa: F401
+from ros_helpers import (  # noqa: F401 (one_torch_thread: autouse)
+    REPO,
+    RosHarness,
+    dnav_process,
+    model_under_test,
+    one_torch_thread,
+    own_domain,
+)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -28,6 +35,7 @@ from dnav_ros.nodes.sim_bridge import SimBridgeConfig, SimBridgeNode, velocity_t
 from dnav_ros.perception import action_to_velocity
 
 SCENARIO, SEED = "empty", 0
+DOMAIN = own_domain(1)
 # Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
 HORIZON = 400
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -51,7 +59,7 @@ def flight(model, tmp_path_factory):
     episodes: list[dict] = []
     procs: list = []
     try:
-        with RosHarness() as ros:
+        with RosHarness(DOMAIN) as ros:
             node = ros.node("flight_recorder")
             for topic, msg_type in RECORDED.items():
                 writer.add_topic(topic, f"{msg_type.__module__.split('.')[0]}/msg/"
@@ -70,11 +78,11 @@ def flight(model, tmp_path_factory):
                                      lambda m: episodes.append(json.loads(m.data)), LATCHED)
             # The recorder is up first; the bridge starts flying once the navigator is connected.
             nav = dnav_process(["run", "navigator", "--ros-args", "-p", f"model:={model}",
-                                "-p", "use_sim_time:=true", "-p", "tick_source:=odom"])
+                                "-p", "use_sim_time:=true", "-p", "tick_source:=odom"], DOMAIN)
             bridge = dnav_process(["run", "sim_bridge", "--ros-args",
                                    "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
                                    "-p", f"horizon:={HORIZON}", "-p", "episodes:=1",
-                                   "-p", "min_subscribers:=2"])
+                                   "-p", "min_subscribers:=2"], DOMAIN)
             procs += [bridge, nav]
             finished = ros.spin_until(
                 lambda: bool(episodes) or bridge.poll() is not None or nav.poll() is not None,
@@ -113,7 +121,7 @@ def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
     assert info(flight["bag"])["message_count"] == flight["summary"]["messages"]
     replayed: dict[float, np.ndarray] = {}
     n_compare = min(120, len(recorded))
-    with RosHarness() as ros:
+    with RosHarness(DOMAIN) as ros:
         nav = ros.add(NavigatorNode(context=ros.context, parameter_overrides=[
             Parameter("model", value=flight["model"]), Parameter("use_sim_time", value=True),
             Parameter("tick_source", value="odom")]))
@@ -161,7 +169,7 @@ def _vel(msg: TwistStamped) -> np.ndarray:
 def test_replay_mode_plays_a_bag_with_clock(flight):
     clocks: list[float] = []
     odoms: list[float] = []
-    with RosHarness() as ros:
+    with RosHarness(DOMAIN) as ros:
         bridge = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
             Parameter("mode", value="replay"), Parameter("bag", value=str(flight["bag"])),
             Parameter("rate", value=20.0), Parameter("start_offset", value=1.0)]))

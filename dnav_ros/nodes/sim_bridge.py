@@ -61,8 +61,8 @@ class SimBridgeConfig:
     cmd_timeout: float = field(
         0.5, "s (sim), free-running sim: an older command is replaced by zero velocity")
     min_subscribers: int = field(
-        1, "sim lock-step: start once this many subscribers listen to odom and cloud (e.g. 2: "
-        "the navigator and a recorder)")
+        1, "start once this many subscribers listen: sim lock-step to odom and cloud (e.g. 2: "
+        "the navigator and a recorder); replay to at least one played topic (0: at once)")
     horizon: int = field(0, "sim: steps per episode, 0: the scenario's")
     episodes: int = field(1, "sim: episodes to fly before stopping, 0: forever")
     exit_on_done: bool = field(True, "sim: shut the node down after the last episode")
@@ -107,6 +107,7 @@ class SimBridgeNode(Node):
         if self.cfg.mode == "replay":
             self.player = BagPlayer(self, self.cfg.bag, self.cfg.rate, self.cfg.loop,
                                     self.cfg.start_offset)
+            self.started = False
             self.create_timer(0.002, self._replay)
             self.get_logger().info(f"sim_bridge: replaying {self.cfg.bag} at x{self.cfg.rate}")
             return
@@ -114,6 +115,13 @@ class SimBridgeNode(Node):
 
     # -------------------------------------------------------------------------- replay
     def _replay(self) -> None:
+        if not self.started:
+            if max(p.get_subscription_count() for p in self.player.publishers.values()) < (
+                self.cfg.min_subscribers
+            ):
+                return
+            self.started = True
+            self.player.restart()  # the recorded timing counts from now
         if not self.done and not self.player.publish_due():
             self.done = True
             self.get_logger().info(f"replay finished: {self.player.published} messages")
