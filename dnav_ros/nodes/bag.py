@@ -246,7 +246,7 @@ def record(
     """Subscribe to ``topics`` (types and QoS discovered from their publishers) and write every
     message as received until ``duration`` s, ``max_messages`` or Ctrl-C."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from dnav_ros.dds import isolate_dds
 
@@ -281,8 +281,8 @@ def record(
         try:
             while time.monotonic() < end and not (max_messages and total[0] >= max_messages):
                 executor.spin_once(timeout_sec=0.05)
-        except KeyboardInterrupt:
-            pass
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass  # Ctrl-C (rclpy turns SIGINT into a context shutdown): close the bag normally
     finally:
         summary = writer.close()
         node.destroy_node()

@@ -7,9 +7,11 @@ draws the top-down trajectory from the bridge's ``trajectory_out`` file.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -27,8 +29,12 @@ def node_command(node: str, *params: str) -> list[str]:
     return args
 
 
+RECORDED_TOPICS = ("/cloud", "/odom", "/goal", "/waypoints", "/cmd_vel", "/clock",
+                   "/sim_bridge/episode", "/sim_bridge/obstacles")
+
+
 def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: int,
-                timeout: float) -> dict:
+                timeout: float, bag: str | None = None) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -45,9 +51,19 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
         "navigator", f"model:={policy.path}", f"max_speed:={policy.perception.max_speed}",
         "use_sim_time:=true", "tick_source:=odom")
     nav = subprocess.Popen([*nav_cmd, "--log-level", "warn"], env=env)
+    recorder = None
+    if bag:
+        # The bridge waits for this second listener, so the bag holds the whole flight.
+        from dnav_ros.sim.config import load_scenario
+
+        unused = "/goal" if load_scenario(scenario).way_goal else "/waypoints"
+        topics = [t for t in RECORDED_TOPICS if t != unused]
+        recorder = subprocess.Popen([sys.executable, "-m", "dnav_ros.cli", "bag", "record",
+                                     *topics, "-o", bag, "--discovery-timeout", "60"], env=env)
     bridge = subprocess.Popen(node_command(
         "sim_bridge", f"scenario:={scenario}", f"seed:={seed}", f"horizon:={horizon}",
-        "lock_step:=true", "episodes:=1", f"trajectory_out:={traj_file}"), env=env)
+        "lock_step:=true", "episodes:=1", f"trajectory_out:={traj_file}",
+        f"min_subscribers:={2 if bag else 1}"), env=env)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("demo_flight", context=context)
@@ -77,9 +93,14 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
                 raise RuntimeError(f"navigator exited with {nav.returncode}")
         wall = time.monotonic() - start
     finally:
-        for proc in (bridge, nav):
+        procs = [p for p in (bridge, nav, recorder) if p is not None]
+        if recorder is not None:
+            recorder.send_signal(signal.SIGINT)  # Ctrl-C: it closes the bag cleanly
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                recorder.wait(30)
+        for proc in procs:
             proc.terminate()
-        for proc in (bridge, nav):
+        for proc in procs:
             try:
                 proc.wait(10)
             except subprocess.TimeoutExpired:
