@@ -3,12 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Sequence
-
-# Idle OpenMP threads must sleep, not spin: on a busy 2-core machine spinning torch workers cost
-# ~4x (measured by `dnav bench sim`). Read once, when torch loads, so it is set before any import.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def build_parser() -> argparse.ArgumentParser:

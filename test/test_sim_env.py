@@ -46,6 +46,25 @@ def test_scripted_straight_flight_in_empty_arena_reaches_goal() -> None:
     assert not torch.equal(env.goal, goal)
 
 
+def test_episode_return_is_the_sum_of_its_rewards() -> None:
+    env = NavEnv(load_scenario("empty"), batch_size=2, seed=5, device="cpu")
+    env.reset()
+    running = torch.zeros(2)
+    ended: set[int] = set()
+    for _ in range(1500):
+        result = env.step(toward_target(env))
+        running += result.reward
+        if result.episodes:
+            ids = result.episodes["env"]
+            assert torch.allclose(result.episodes["return"], running[ids], rtol=1e-5)
+            running[ids] = 0.0
+            ended |= set(ids.tolist())
+            if len(ended) == 2:
+                break
+    else:
+        pytest.fail(f"only envs {ended} finished an episode")
+
+
 def test_scripted_flight_into_a_wall_collides() -> None:
     cfg = dataclasses.replace(SimConfig(), world=WorldConfig(n_static=2))
     env = NavEnv(cfg, batch_size=1, seed=4, device="cpu")

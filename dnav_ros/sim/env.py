@@ -245,6 +245,7 @@ class NavEnv:
         self.speed_sum += v.velocity.norm(dim=-1)
         episodes = self._episode_metrics(done, collision, out, truncated, reached, crossed)
         partial = sum(terms.values())  # safety and clearance are added once D_t is known
+        finished_return = self.episode_return.clone()  # the reset below zeroes it
 
         if done.any():
             self._reset_envs(done)
@@ -259,7 +260,7 @@ class NavEnv:
         terms["clearance"] = rewards.clearance(rc, depth)
         reward = partial + terms["safety"] + terms["clearance"]
         if episodes:
-            episodes["return"] = self.episode_return[done_t] + reward[done_t]
+            episodes["return"] = finished_return[done_t] + reward[done_t]
         self.episode_return = torch.where(done_t, 0.0, self.episode_return + reward)
         return StepResult(
             obs,
