@@ -24,6 +24,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--resume", action="store_true", help="continue the run in --run")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available)")
     p.add_argument("--export", help="export the final policy here (.pt + sidecar + .onnx)")
+    p.add_argument("--curves", help="write the training curves of the run to this PNG")
     for field in dataclasses.fields(TrainConfig):
         if field.name == "stage":
             continue
@@ -63,4 +64,9 @@ def _train(args: argparse.Namespace) -> int:
         export_policy(network, pcfg, ncfg, args.export, metadata={"checkpoint": str(checkpoint),
                                                                    **extra})
         print(f"[dnav train] exported {args.export}")
+    if args.curves:
+        from dnav_ros.train.curves import plot_curves
+
+        plot_curves(Path(args.run), Path(args.curves), f"dnav train --stage {args.stage}")
+        print(f"[dnav train] curves {args.curves}")
     return 0
