@@ -18,8 +18,13 @@ $(STAMP): requirements.txt requirements-dev.txt
 install: $(STAMP)
 	$(PY) -m pip install -q --no-deps --no-build-isolation --force-reinstall .
 
+# The main job: sim_bridge and navigator as two processes over DDS (shared memory, localhost
+# discovery) fly a medium_dynamic episode with the shipped model; outcome, timings and a
+# top-down trajectory PNG.
 demo: install
-	$(VENV)/bin/dnav demo
+	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && \
+	  FASTDDS_BUILTIN_TRANSPORTS=SHM ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+	  $(VENV)/bin/dnav demo-flight --scenario medium_dynamic --seed 0 --out demo_flight.png'
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dnav_ros test launch setup.py
