@@ -31,7 +31,7 @@ from dnav_ros.eval.tick_bench import open_policy, percentile
 from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
-STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms")
+STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms", "cloud_age_s", "odom_age_s")
 DISTINCT_SCANS = 40  # generated up front and cycled (generation costs more than a tick)
 
 

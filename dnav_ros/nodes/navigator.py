@@ -79,15 +79,18 @@ class NavigatorNode(Node):
     def _maybe_tick_on_input(self) -> None:
         """Timer mode: a new cloud in the history is acted on at once. Not twice within one
         period after another cloud tick (caps the rate for clouds faster than rate_hz), but
-        right after a timer tick, whose phase is not the clouds'."""
+        always after a timer tick: that one ran without this cloud, and waiting for the next
+        timer tick would lock the ticks into the wrong phase (measured: 40 ms latency)."""
         cfg = self.cfg
         if cfg.tick_source != "timer" or not cfg.tick_on_cloud:
             return
         now = self._now()
-        if self.last_tick is not None:
-            spacing = CLOUD_SPACING if self.last_tick_from_input else 0.5
-            if now - self.last_tick < spacing * cfg.period:
-                return
+        if (
+            self.last_tick is not None
+            and self.last_tick_from_input
+            and now - self.last_tick < CLOUD_SPACING * cfg.period
+        ):
+            return
         self._tick(now, from_input=True)
 
     def _schedule(self, now: float, from_input: bool) -> None:
