@@ -300,8 +300,8 @@ class SimBridgeNode(Node):
         fresh = self.cfg.lock_step or self.sim_time - self.command_stamp <= self.cfg.cmd_timeout
         velocity = torch.as_tensor(self.command if fresh else np.zeros(3), dtype=torch.float32)
         action = velocity_to_action(velocity[None], env.psi0, env.pcfg.max_speed)
-        before = env.world.arrays()
-        world = [a[0].copy() for a in before]  # the geometry as flown, for the picture
+        # The geometry as flown (the step resets a finished episode's world), for the picture.
+        world = [a[0].copy() for a in env.world.arrays()] if self.cfg.trajectory_out else []
         result = env.step(action)
         self.episode_ticks += 1
         if bool(result.done[0]):
