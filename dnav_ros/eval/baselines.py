@@ -2,8 +2,8 @@
 
 ``apf``: a classical reactive planner -- an artificial potential field over the current
 spherical depth grid (the same point cloud, min-pooled per cell): the goal attracts, every
-occupied cell within the influence radius repels with the classic (1/d - 1/d0)/d^2 law. It
-needs no training, so its budget equals D-Nav's trivially.
+occupied cell within the influence radius repels horizontally with the classic
+(1/d - 1/d0)/d^2 law. It needs no training, so its budget equals D-Nav's trivially.
 
 Learned baselines (global-only / FHD-style, single-frame) are D-Nav network ablations
 (``NetworkConfig(use_local=False)``, ``PerceptionConfig(history=1)``): they are trained with
@@ -50,6 +50,9 @@ class PotentialField:
         d0 = c.influence
         magnitude = torch.where(depth < d0, (1.0 / depth - 1.0 / d0) / depth.square(), 0.0)
         repulse = -(magnitude[..., None] * self.directions).sum(1)  # away from obstacles
+        # Horizontal only: the [-7, 52] deg FOV sees mostly upward cells (and the ceiling), so a
+        # 3-D sum pushes the vehicle into the floor it cannot see; height follows the goal.
+        repulse[:, 2] = 0.0
         attract = obs.state[:, :3] * c.attraction  # e_hat, goal-aligned
         force = attract + c.repulsion * repulse
         direction = force / force.norm(dim=-1, keepdim=True).clamp_min(1e-6)
