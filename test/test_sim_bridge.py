@@ -26,6 +26,7 @@ from ros_helpers import (  # noqa: F401 (one_torch_thread: autouse)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
 
 from dnav_ros.config import to_dict
 from dnav_ros.nodes.bag import BagPlayer, BagWriter, info, read_messages
@@ -198,3 +199,34 @@ def test_parameters_yaml_equals_defaults():
         SimBridgeConfig(layout="velodyne")
     with pytest.raises(ValueError, match="bag"):
         SimBridgeConfig(mode="replay")
+
+
+def test_free_running_sim_publishes_fast_lio_conventions():
+    """Not lock-step: the bridge flies on its own timer; clouds in the chosen layout in the body
+    frame, odometry camera_init -> body with zero twist, a goal, ground truth, /clock."""
+    got: dict[str, list] = {"cloud": [], "odom": [], "goal": [], "obstacles": [], "clock": []}
+    with RosHarness(DOMAIN) as ros:
+        ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter("scenario", value="simple_dynamic"), Parameter("lock_step", value=False),
+            Parameter("layout", value="livox"), Parameter("rate", value=4.0)]))
+        node = ros.node("sim_listener")
+        node.create_subscription(PointCloud2, "cloud", got["cloud"].append, qos_profile_sensor_data)
+        node.create_subscription(Odometry, "odom", got["odom"].append, qos_profile_sensor_data)
+        node.create_subscription(PoseStamped, "goal", got["goal"].append, LATCHED)
+        node.create_subscription(MarkerArray, "sim_bridge/obstacles", got["obstacles"].append,
+                                 LATCHED)
+        node.create_subscription(Clock, "/clock", got["clock"].append, 10)
+        assert ros.spin_until(lambda: all(len(v) >= 3 for k, v in got.items()
+                                          if k not in ("goal", "obstacles"))
+                              and got["goal"] and got["obstacles"], 30.0), {
+            k: len(v) for k, v in got.items()}
+    cloud, odom = got["cloud"][-1], got["odom"][-1]
+    assert cloud.header.frame_id == "body" and cloud.point_step == 26 and cloud.width > 100
+    assert (odom.header.frame_id, odom.child_frame_id) == ("camera_init", "body")
+    t = odom.twist.twist
+    assert (t.linear.x, t.linear.y, t.linear.z, t.angular.z) == (0.0, 0.0, 0.0, 0.0)
+    assert got["goal"][-1].header.frame_id == "camera_init"
+    kinds = {m.ns for m in got["obstacles"][-1].markers}
+    assert {"boxes", "cylinders", "goal"} <= kinds
+    clocks = [stamp_seconds(c.clock) for c in got["clock"]]
+    assert clocks == sorted(clocks) and clocks[-1] > clocks[0]
