@@ -39,6 +39,7 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     bm.add_argument("--episodes", type=int, default=100)
     bm.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     bm.add_argument("--tables", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"])
+    bm.add_argument("--only", nargs="+", help="rows whose label contains one of these")
     bm.add_argument("--out", default="docs/results.md")
     bm.set_defaults(func=_benchmark)
 
@@ -97,7 +98,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     from dnav_ros.eval.benchmark import run_benchmark
 
-    run_benchmark(args.episodes, args.seeds, Path(args.out), tuple(args.tables))
+    run_benchmark(args.episodes, args.seeds, Path(args.out), tuple(args.tables), args.only)
     print(f"wrote {args.out}")
     return 0
 
