@@ -181,8 +181,11 @@ def test_replay_mode_plays_a_bag_with_clock(flight):
                                  lambda m: odoms.append(stamp_seconds(m.header.stamp)),
                                  qos_profile_sensor_data)
         assert ros.spin_until(lambda: bridge.done, timeout=60.0)
+        summary = info(flight["bag"])
+        end = (summary["start_ns"] * 1e-9) + summary["duration_s"]  # the last log time
+        assert ros.spin_until(lambda: bool(clocks) and clocks[-1] >= end - 1e-6, 5.0)
     assert odoms and min(odoms) >= 1.0 - 1e-6  # start offset honoured
-    assert clocks == sorted(clocks) and clocks[-1] == pytest.approx(max(odoms), abs=0.06)
+    assert clocks == sorted(clocks) and min(clocks) >= 1.0 - 1e-6
 
 
 def test_velocity_round_trips_through_the_action():

@@ -358,7 +358,10 @@ class BagPlayer:
             self.publishers[ch.topic] = node.create_publisher(
                 msg_type, ch.topic, qos_from_dicts(profiles)
             )
-        self.clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
+        # A bag that recorded /clock (a simulated flight) plays that clock; otherwise /clock is
+        # generated from the log times.
+        generate = clock and "/clock" not in self.publishers
+        self.clock_pub = node.create_publisher(Clock, "/clock", 10) if generate else None
         self._clock_msg = Clock
         self.published = 0
         self.loops = 0
