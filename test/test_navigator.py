@@ -169,8 +169,10 @@ def test_stale_cloud_and_odometry_stop_the_vehicle(ros, model):
     assert rig.wait_state("stale_cloud", 5.0)
     status = rig.status[-1]
     period, stale = 1.0 / 20.0, 0.3
-    # The first tick past stale_timeout already held still (ticks are one period apart).
-    assert float(status["cloud_age_s"]) <= stale + period + 0.03
+    # The first tick past stale_timeout already held still (ticks are one period apart; the
+    # exact one-tick bound is checked with a fake clock in test_navigator_core.py, here a
+    # loaded machine may delay a tick).
+    assert float(status["cloud_age_s"]) <= stale + 2 * period
     first_stale = len(rig.status) - 1
     ros.spin_until(lambda: len(rig.status) > first_stale + 2)
     last = rig.cmds[-1].twist.linear
