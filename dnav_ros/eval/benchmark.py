@@ -65,7 +65,8 @@ def protocol() -> list[Row]:
 def controller_for(row: Row) -> tuple[Controller, PerceptionConfig] | None:
     """The row's controller, or None when its model has not been trained/shipped."""
     if row.baseline is not None:
-        pcfg = PerceptionConfig()
+        # The APF reads only the current depth grid: one frame, one bin (3x less perception).
+        pcfg = PerceptionConfig(history=1, top_k=1)
         return make_baseline(row.baseline, pcfg), pcfg
     assert row.model is not None
     try:
@@ -92,7 +93,7 @@ def run_row(row: Row, episodes: int, seeds: list[int],
     per_seed = []
     for seed in seeds:
         t0 = time.monotonic()
-        per_seed.append(evaluate(controller, sim, episodes, seed))
+        per_seed.append(evaluate(controller, sim, episodes, seed, pcfg))
         log(f"  {row.table:>3} {row.label:<40} {row.scenario:<16} seed {seed}: "
             f"SR {per_seed[-1]['success']:.2f} CR {per_seed[-1]['collision']:.2f} "
             f"v {per_seed[-1]['mean_speed']:.2f} ({time.monotonic() - t0:.0f} s)")

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.env import NavEnv
@@ -42,17 +43,22 @@ def evaluate(
     sim: SimConfig,
     episodes: int,
     seed: int,
+    perception: PerceptionConfig | None = None,
     max_batch: int = 100,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, float]:
-    """Run ``episodes`` episodes (in batches of at most ``max_batch`` envs) and average them."""
+    """Run ``episodes`` episodes (in batches of at most ``max_batch`` envs) and average them.
+
+    ``perception`` must be the controller's (a model's sidecar configuration): the env's
+    observations are built with it.
+    """
     totals: dict[str, float] = {}
     done_episodes = 0
     batch_index = 0
     while done_episodes < episodes:
         b = min(max_batch, episodes - done_episodes)
-        env = NavEnv(sim, batch_size=b, seed=EVAL_SEED_BASE + 1000 * seed + batch_index,
-                     device="cpu")
+        env = NavEnv(sim, perception, batch_size=b,
+                     seed=EVAL_SEED_BASE + 1000 * seed + batch_index, device="cpu")
         for key, value in _run_batch(env, controller).items():
             totals[key] = totals.get(key, 0.0) + value
         done_episodes += b
