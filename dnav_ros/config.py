@@ -12,6 +12,11 @@ import yaml
 T = TypeVar("T")
 
 
+def documented(default: Any, doc: str) -> Any:
+    """A dataclass field carrying its description (shown as the ROS parameter description)."""
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
 class ConfigError(ValueError):
     """A configuration value or key that does not fit its dataclass."""
 

@@ -10,7 +10,7 @@ import yaml
 
 from dnav_ros.config import from_dict, to_dict
 from dnav_ros.mavlink import frames
-from dnav_ros.mavlink.config import BridgeConfig, field_doc
+from dnav_ros.mavlink.config import BridgeConfig
 from dnav_ros.mavlink.frames import Px4Mode, VelocityCommand
 from dnav_ros.mavlink.limits import apply_geofence, clamp_command
 from dnav_ros.mavlink.link import mavutil
@@ -144,4 +144,4 @@ def test_yaml_equals_dataclass_defaults() -> None:
 
 def test_every_field_documented() -> None:
     for f in dataclasses.fields(BridgeConfig):
-        assert len(field_doc(f.name)) > 10, f.name
+        assert len(f.metadata["doc"]) > 10, f.name

@@ -6,10 +6,10 @@ declares every field as a ROS parameter, with the ``doc`` text below as its desc
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+
+from dnav_ros.config import documented
 
 # Fixed rates, deliberately not parameters: the setpoint period enters the watchdog's timing
 # guarantee (see ``cmd_timeout``) and 1 Hz is the MAVLink heartbeat convention peers expect.
@@ -18,61 +18,58 @@ SETPOINT_PERIOD_S = 1.0 / SETPOINT_RATE_HZ
 HEARTBEAT_PERIOD_S = 1.0
 
 
-def _field(default: Any, doc: str) -> Any:
-    """A dataclass field that carries its ROS parameter description."""
-    return dataclasses.field(default=default, metadata={"doc": doc})
-
-
 @dataclass(frozen=True)
 class BridgeConfig:
     """Everything the MAVLink bridge can be told; the defaults are safe on a real vehicle."""
 
-    connection: str = _field(
+    connection: str = documented(
         "udpin:0.0.0.0:14540",
         "pymavlink connection string: udpin:0.0.0.0:14540 for PX4 SITL, /dev/ttyTHS1 for a "
         "Jetson UART (needs pyserial)",
     )
-    baud: int = _field(921600, "serial baud rate (ignored for UDP)")
-    vehicle_system_id: int = _field(
+    baud: int = documented(921600, "serial baud rate (ignored for UDP)")
+    vehicle_system_id: int = documented(
         0, "MAVLink system id of the vehicle; 0 adopts the first PX4 heartbeat's id. "
         "The bridge always sends with the vehicle's system id")
-    component_id: int = _field(191, "our MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)")
-    body_frame_id: str = _field(
+    component_id: int = documented(
+        191, "our MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)"
+    )
+    body_frame_id: str = documented(
         "base_link", "cmd_vel header.frame_id meaning a body (FLU) command, sent as "
         "MAV_FRAME_BODY_NED; any other frame id is taken as the world (ENU) frame -> LOCAL_NED")
-    max_horizontal_speed: float = _field(
+    max_horizontal_speed: float = documented(
         3.0, "m/s, limit on the norm of the horizontal velocity (direction is kept)")
-    max_climb_speed: float = _field(1.0, "m/s, limit on upward velocity")
-    max_descent_speed: float = _field(0.5, "m/s, limit on downward velocity")
-    max_yaw_rate: float = _field(1.0, "rad/s, limit on the magnitude of the yaw rate")
-    cmd_timeout: float = _field(
+    max_climb_speed: float = documented(1.0, "m/s, limit on upward velocity")
+    max_descent_speed: float = documented(0.5, "m/s, limit on downward velocity")
+    max_yaw_rate: float = documented(1.0, "rad/s, limit on the magnitude of the yaw rate")
+    cmd_timeout: float = documented(
         0.25, "s, longest a navigator command stays in effect: a command is streamed only while it "
         "will still be younger than this when the next setpoint replaces it, else zero velocity")
-    hold_timeout: float = _field(
+    hold_timeout: float = documented(
         1.0, "s, command age after which the bridge requests Hold (AUTO.LOITER) once and latches")
-    odom_timeout: float = _field(
+    odom_timeout: float = documented(
         0.5, "s, odometry age counted as stale: blocks OFFBOARD requests and, while in OFFBOARD, "
         "requests Hold")
-    link_timeout: float = _field(3.0, "s without a vehicle heartbeat before the link is 'lost'")
-    request_offboard: bool = _field(
+    link_timeout: float = documented(3.0, "s without a vehicle heartbeat before the link is 'lost'")
+    request_offboard: bool = documented(
         False, "let the bridge request OFFBOARD itself (at start and after each ~/engage); "
         "if false only the pilot selects OFFBOARD")
-    allow_arm: bool = _field(
+    allow_arm: bool = documented(
         False, "let the bridge arm the vehicle after OFFBOARD is entered; if false OFFBOARD is "
         "only requested once the pilot has armed")
-    offboard_min_stream_s: float = _field(
+    offboard_min_stream_s: float = documented(
         1.0, "s of setpoint stream before OFFBOARD may be requested (PX4 needs about 1 s; >= 1)")
-    mode_confirm_timeout: float = _field(
+    mode_confirm_timeout: float = documented(
         2.5, "s after an accepted OFFBOARD request within which the heartbeat must show OFFBOARD")
-    command_ack_timeout: float = _field(
+    command_ack_timeout: float = documented(
         0.5, "s to wait for COMMAND_ACK before resending; also the delay before retrying a "
         "temporarily rejected command")
-    command_retries: int = _field(3, "resends of a COMMAND_LONG after the first attempt")
-    geofence_enabled: bool = _field(
+    command_retries: int = documented(3, "resends of a COMMAND_LONG after the first attempt")
+    geofence_enabled: bool = documented(
         False, "soft geofence: at a face of the box the outward velocity component is zeroed")
-    geofence_min: tuple[float, float, float] = _field(
+    geofence_min: tuple[float, float, float] = documented(
         (-50.0, -50.0, -1.0), "m, odom-frame (ENU) lower corner x, y, z of the soft geofence box")
-    geofence_max: tuple[float, float, float] = _field(
+    geofence_max: tuple[float, float, float] = documented(
         (50.0, 50.0, 20.0), "m, odom-frame (ENU) upper corner x, y, z of the soft geofence box")
 
     def __post_init__(self) -> None:
@@ -95,7 +92,3 @@ class BridgeConfig:
         if bad:
             raise ValueError(f"BridgeConfig: invalid {bad} in {self}")
 
-
-def field_doc(name: str) -> str:
-    """The description of one BridgeConfig field (the node's ROS parameter description)."""
-    return next(f.metadata["doc"] for f in dataclasses.fields(BridgeConfig) if f.name == name)

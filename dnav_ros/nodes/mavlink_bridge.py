@@ -8,26 +8,23 @@ safety state machine), declares every ``BridgeConfig`` field as a read-only para
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from dnav_ros.config import from_dict
-from dnav_ros.mavlink.config import BridgeConfig, field_doc
+from dnav_ros.mavlink.config import BridgeConfig
 from dnav_ros.mavlink.frames import VelocityCommand, yaw_from_quaternion
 from dnav_ros.mavlink.link import MavlinkLink
 from dnav_ros.mavlink.watchdog import OdomSample
+from dnav_ros.nodes.entry import run_node
+from dnav_ros.nodes.params import declare_config
 
 STATE_PERIOD_S = 0.2
 
@@ -37,7 +34,7 @@ class MavlinkBridgeNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("mavlink_bridge", **kwargs)
-        self.cfg = self._declare_config()
+        self.cfg = declare_config(self, BridgeConfig)
         self.link = MavlinkLink(self.cfg, on_event=lambda text: self.get_logger().info(text))
         self.link.start()
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd_vel, 10)
@@ -49,18 +46,6 @@ class MavlinkBridgeNode(Node):
         self.create_service(Trigger, "~/engage", self._on_engage)
         self.create_timer(STATE_PERIOD_S, self._publish_state)
         self.get_logger().info(f"mavlink_bridge on {self.cfg.connection}: {self.cfg}")
-
-    def _declare_config(self) -> BridgeConfig:
-        """Every BridgeConfig field becomes a read-only parameter; the dataclass validates."""
-        defaults = BridgeConfig()
-        values = {}
-        for f in dataclasses.fields(BridgeConfig):
-            default = getattr(defaults, f.name)
-            if isinstance(default, tuple):
-                default = [float(v) for v in default]
-            descriptor = ParameterDescriptor(description=field_doc(f.name), read_only=True)
-            values[f.name] = self.declare_parameter(f.name, default, descriptor).value
-        return from_dict(BridgeConfig, values, where=self.get_name())
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:
         t = msg.twist
@@ -87,17 +72,7 @@ class MavlinkBridgeNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``mavlink_bridge`` (also ``ros2 run dnav_ros mavlink_bridge``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MavlinkBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass  # Ctrl-C or ros2 launch shutting us down: a normal exit
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("mavlink_bridge", MavlinkBridgeNode, args)
 
 
 if __name__ == "__main__":

@@ -17,8 +17,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from dnav_ros.config import documented
 from dnav_ros.nodes.odometry import MotionEstimator
-from dnav_ros.nodes.params import field
 from dnav_ros.perception import (
     Observation,
     ScanHistory,
@@ -37,38 +37,38 @@ TICK_SOURCES = ("timer", "odom")
 class NavigatorConfig:
     """Parameters of the navigator node (``config/navigator.yaml`` repeats these defaults)."""
 
-    model: str = field(
+    model: str = documented(
         "builtin:dnav_base", "TorchScript policy: a .pt path (its .json sidecar next to it) or "
         "builtin:NAME for a model shipped in dnav_ros/models")
-    rate_hz: float = field(20.0, "Hz, control rate: one perception + policy tick per period")
-    max_speed: float = field(
+    rate_hz: float = documented(20.0, "Hz, control rate: one perception + policy tick per period")
+    max_speed: float = documented(
         3.0, "m/s, v_max; must equal the model's perception max_speed (the action scale and the "
         "state entry it was trained with), else the node refuses to start")
-    stale_timeout: float = field(
+    stale_timeout: float = documented(
         0.3, "s, a cloud or odometry older than this stops the vehicle (zero velocity)")
-    goal_tolerance: float = field(
+    goal_tolerance: float = documented(
         0.5, "m, the final goal counts as reached within this distance; then zero velocity")
-    lidar_extrinsic: tuple[float, ...] = field(
+    lidar_extrinsic: tuple[float, ...] = documented(
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "LiDAR pose in the body frame: x, y, z (m), roll, pitch, "
         "yaw (rad); applied to clouds whose frame_id is lidar_frame")
-    lidar_frame: str = field(
+    lidar_frame: str = documented(
         "livox_frame", "cloud frame_id meaning the LiDAR frame (lidar_extrinsic is applied)")
-    body_frame: str = field(
+    body_frame: str = documented(
         "body", "cloud frame_id meaning the body frame (FAST-LIO /cloud_registered_body); a "
         "cloud in the odometry frame (FAST-LIO /cloud_registered) is taken as world-frame")
-    tick_source: str = field(
+    tick_source: str = documented(
         "timer", "'timer': tick every 1/rate_hz (and at once when a cloud arrives, see "
         "tick_on_cloud); 'odom': tick on every odometry message (lock-step simulation), with the "
         "timer only as a watchdog")
-    tick_on_cloud: bool = field(
+    tick_on_cloud: bool = documented(
         True, "timer mode: tick as soon as a new cloud is in the history and restart the timer "
         "from there, so a cloud waits for perception only, not for the timer phase")
-    pose_wait: float = field(
+    pose_wait: float = documented(
         0.1, "s, how long a cloud waits for odometry with its stamp before the latest pose is used")
-    velocity_tau: float = field(0.1, "s, low-pass time constant of the velocity estimate")
-    accel_tau: float = field(0.2, "s, low-pass time constant of the acceleration estimate")
-    threads: int = field(1, "torch intra-op threads for perception and policy")
-    warn_period: float = field(2.0, "s, minimum period of repeated warnings")
+    velocity_tau: float = documented(0.1, "s, low-pass time constant of the velocity estimate")
+    accel_tau: float = documented(0.2, "s, low-pass time constant of the acceleration estimate")
+    threads: int = documented(1, "torch intra-op threads for perception and policy")
+    warn_period: float = documented(2.0, "s, minimum period of repeated warnings")
 
     def __post_init__(self) -> None:
         checks = {

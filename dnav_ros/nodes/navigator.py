@@ -13,25 +13,23 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import rclpy
 import torch
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
-from dnav_ros.config import ConfigError
+from dnav_ros.nodes.entry import run_node
 from dnav_ros.nodes.msgs import seconds_stamp, stamp_seconds
 from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore, TickResult
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import read_xyz
 from dnav_ros.perception import quaternion_to_matrix, rotate_z
-from dnav_ros.policy import ModelMismatchError, load_policy
+from dnav_ros.policy import load_policy
 
 CHECKS_PER_PERIOD = 4
 CLOUD_GRACE = 1.25  # periods from a cloud tick to the fallback timer tick
@@ -267,21 +265,7 @@ class NavigatorNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``navigator`` (also ``ros2 run dnav_ros navigator``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = NavigatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (FileNotFoundError, ModelMismatchError, ConfigError, ValueError) as exc:
-        # A configuration problem, not a crash: one clear line, a failing exit status.
-        rclpy.logging.get_logger("navigator").fatal(f"cannot start: {exc}")
-        raise SystemExit(1) from None
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("navigator", NavigatorNode, args)
 
 
 if __name__ == "__main__":

@@ -13,11 +13,6 @@ from dnav_ros.config import from_dict
 T = TypeVar("T")
 
 
-def field(default: Any, doc: str) -> Any:
-    """A dataclass field that carries its ROS parameter description."""
-    return dataclasses.field(default=default, metadata={"doc": doc})
-
-
 def declare_config(node: Any, cls: type[T]) -> T:
     """Declare every field of ``cls`` as a read-only parameter of ``node`` and build ``cls``.
 

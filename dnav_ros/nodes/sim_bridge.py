@@ -27,7 +27,6 @@ import rclpy
 import torch
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -35,9 +34,11 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
+from dnav_ros.config import documented
 from dnav_ros.nodes.bag import BagPlayer
+from dnav_ros.nodes.entry import run_node
 from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
-from dnav_ros.nodes.params import declare_config, field
+from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
 
 MODES = ("sim", "replay")
@@ -50,31 +51,33 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 class SimBridgeConfig:
     """Parameters of the sim_bridge node (``config/sim_bridge.yaml`` repeats these defaults)."""
 
-    mode: str = field("sim", "'sim': run the simulator; 'replay': play a rosbag2 MCAP folder")
-    scenario: str = field("empty", "sim: preset name (config/scenarios) or a scenario YAML path")
-    seed: int = field(0, "sim: world and sensor seed (same seed + lock_step: same flight)")
-    layout: str = field("xyz", "sim: cloud layout: xyz, livox (packed 26 B) or fastlio (48 B)")
-    lock_step: bool = field(
+    mode: str = documented("sim", "'sim': run the simulator; 'replay': play a rosbag2 MCAP folder")
+    scenario: str = documented(
+        "empty", "sim: preset name (config/scenarios) or a scenario YAML path"
+    )
+    seed: int = documented(0, "sim: world and sensor seed (same seed + lock_step: same flight)")
+    layout: str = documented("xyz", "sim: cloud layout: xyz, livox (packed 26 B) or fastlio (48 B)")
+    lock_step: bool = documented(
         True, "sim: advance only when the command for the current tick has arrived")
-    lock_step_timeout: float = field(
+    lock_step_timeout: float = documented(
         5.0, "s (wall), sim lock-step: fly zero velocity for a tick whose command never came")
-    cmd_timeout: float = field(
+    cmd_timeout: float = documented(
         0.5, "s (sim), free-running sim: an older command is replaced by zero velocity")
-    min_subscribers: int = field(
+    min_subscribers: int = documented(
         1, "start once this many subscribers listen: sim lock-step to odom and cloud (e.g. 2: "
         "the navigator and a recorder); replay to at least one played topic (0: at once)")
-    horizon: int = field(0, "sim: steps per episode, 0: the scenario's")
-    episodes: int = field(1, "sim: episodes to fly before stopping, 0: forever")
-    exit_on_done: bool = field(True, "sim: shut the node down after the last episode")
-    odom_frame: str = field("camera_init", "frame of odom, goal, markers (FAST-LIO's world)")
-    body_frame: str = field("body", "odom child frame and cloud frame (FAST-LIO's body)")
-    marker_period: float = field(1.0, "s (sim), period of the ~/obstacles markers")
-    trajectory_out: str = field(
+    horizon: int = documented(0, "sim: steps per episode, 0: the scenario's")
+    episodes: int = documented(1, "sim: episodes to fly before stopping, 0: forever")
+    exit_on_done: bool = documented(True, "sim: shut the node down after the last episode")
+    odom_frame: str = documented("camera_init", "frame of odom, goal, markers (FAST-LIO's world)")
+    body_frame: str = documented("body", "odom child frame and cloud frame (FAST-LIO's body)")
+    marker_period: float = documented(1.0, "s (sim), period of the ~/obstacles markers")
+    trajectory_out: str = documented(
         "", "sim: write the trajectory and world of each finished episode to this .npz")
-    bag: str = field("", "replay: rosbag2 folder (or .mcap file)")
-    rate: float = field(1.0, "speed factor: replay, and the free-running (not lock-step) sim")
-    loop: bool = field(False, "replay: start again at the end")
-    start_offset: float = field(0.0, "s into the bag, replay")
+    bag: str = documented("", "replay: rosbag2 folder (or .mcap file)")
+    rate: float = documented(1.0, "speed factor: replay, and the free-running (not lock-step) sim")
+    loop: bool = documented(False, "replay: start again at the end")
+    start_offset: float = documented(0.0, "s into the bag, replay")
 
     def __post_init__(self) -> None:
         checks = {
@@ -343,25 +346,19 @@ class SimBridgeNode(Node):
             self.done = True
 
 
+def _spin_until_done(node: SimBridgeNode) -> None:
+    while rclpy.ok() and not (node.done and node.cfg.exit_on_done):
+        rclpy.spin_once(node, timeout_sec=0.1)
+    if node.done and node.cfg.mode == "sim":
+        # Let late subscribers fetch the latched ~/episode before the process goes away.
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+
+
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``sim_bridge`` (also ``ros2 run dnav_ros sim_bridge``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridgeNode()
-        while rclpy.ok() and not (node.done and node.cfg.exit_on_done):
-            rclpy.spin_once(node, timeout_sec=0.1)
-        if node.done and node.cfg.mode == "sim":
-            # Let late subscribers fetch the latched ~/episode before the process goes away.
-            deadline = time.monotonic() + 1.0
-            while time.monotonic() < deadline:
-                rclpy.spin_once(node, timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node("sim_bridge", SimBridgeNode, args, _spin_until_done)
 
 
 if __name__ == "__main__":
