@@ -51,14 +51,16 @@ class DNavPPO(PPO):
         self.start_step = start_step
         self.started = self.last_log = self.last_checkpoint = time.monotonic()
         self.logged_step = 0
+        self.done_steps = 0  # vectorised steps completed in this process
 
     def post_interaction(self, *, timestep: int, timesteps: int) -> None:
         super().post_interaction(timestep=timestep, timesteps=timesteps)
+        self.done_steps = timestep + 1
         now = time.monotonic()
         if now - self.last_log >= self.tcfg.log_seconds or timestep == timesteps - 1:
             self.log_progress(timestep, now)
         if now - self.last_checkpoint >= 60 * self.tcfg.checkpoint_minutes:
-            self.save_run(timestep)
+            self.save_run()
 
     def log_progress(self, timestep: int, now: float) -> None:
         env_steps = (timestep + 1) * self.env.num_envs
@@ -82,7 +84,8 @@ class DNavPPO(PPO):
         )
         self.last_log, self.logged_step = now, timestep
 
-    def save_run(self, timestep: int) -> None:
+    def save_run(self) -> None:
+        """Checkpoint at the last completed step (also after an interruption)."""
         network = self.policy.network
         save_checkpoint(
             self.run / CHECKPOINT,
@@ -90,7 +93,7 @@ class DNavPPO(PPO):
             self.pcfg,
             self.ncfg,
             {
-                "step": self.start_step + timestep + 1,
+                "step": self.start_step + self.done_steps,
                 "train": to_dict(self.tcfg),
                 **self.env.stats.summary(),
             },
@@ -204,6 +207,6 @@ def train(
     try:
         trainer.train()
     finally:
-        agent.save_run(max(0, remaining - 1))
+        agent.save_run()  # also on Ctrl-C / SIGINT: the run stays exportable and resumable
     return run / CHECKPOINT
 
