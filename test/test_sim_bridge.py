@@ -56,6 +56,7 @@ def model(tmp_path_factory) -> str:
 def flight(model, tmp_path_factory):
     """One lock-step episode, recorded on the simulation's clock into a rosbag2 folder."""
     bag_dir = tmp_path_factory.mktemp("flight") / "flight"
+    trajectory = bag_dir.parent / "trajectory.npz"
     writer = BagWriter(bag_dir)
     episodes: list[dict] = []
     procs: list = []
@@ -83,7 +84,8 @@ def flight(model, tmp_path_factory):
             bridge = dnav_process(["run", "sim_bridge", "--ros-args",
                                    "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
                                    "-p", f"horizon:={HORIZON}", "-p", "episodes:=1",
-                                   "-p", "min_subscribers:=2"], DOMAIN)
+                                   "-p", "min_subscribers:=2",
+                                   "-p", f"trajectory_out:={trajectory}"], DOMAIN)
             procs += [bridge, nav]
             finished = ros.spin_until(
                 lambda: bool(episodes) or bridge.poll() is not None or nav.poll() is not None,
@@ -96,7 +98,20 @@ def flight(model, tmp_path_factory):
         for proc in procs:
             proc.wait(20)
     assert finished and episodes, "the closed loop produced no episode outcome"
-    return {"episode": episodes[0], "bag": bag_dir, "summary": summary, "model": model}
+    return {"episode": episodes[0], "bag": bag_dir, "summary": summary, "model": model,
+            "trajectory": trajectory}
+
+
+def test_trajectory_file_describes_the_flown_episode(flight):
+    """Start, goal and path of the episode that was flown (not of the next, auto-reset one)."""
+    data = np.load(flight["trajectory"])
+    path = data["trajectory"]
+    assert len(path) >= flight["episode"]["steps"] - 1
+    assert np.linalg.norm(path[0] - data["start"]) < 0.2
+    goals = [deserialize_message(raw, PoseStamped).pose.position
+             for _, _, raw, _ in read_messages(flight["bag"], ["/goal"])]
+    assert goals, "no goal was recorded"
+    np.testing.assert_allclose(data["goal"], [goals[0].x, goals[0].y, goals[0].z], atol=1e-4)
 
 
 def test_lock_step_closed_loop_runs_to_an_outcome(flight):

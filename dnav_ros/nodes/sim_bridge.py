@@ -303,8 +303,13 @@ class SimBridgeNode(Node):
         fresh = self.cfg.lock_step or self.sim_time - self.command_stamp <= self.cfg.cmd_timeout
         velocity = torch.as_tensor(self.command if fresh else np.zeros(3), dtype=torch.float32)
         action = velocity_to_action(velocity[None], env.psi0, env.pcfg.max_speed)
-        # The geometry as flown (the step resets a finished episode's world), for the picture.
-        world = [a[0].copy() for a in env.world.arrays()] if self.cfg.trajectory_out else []
+        # The world as flown, start and goal included: the step resets a finished episode's.
+        world = (
+            [a[0].copy() for a in env.world.arrays()]
+            + [env.world.start[0].copy(), env.world.goal[0].copy()]
+            if self.cfg.trajectory_out
+            else []
+        )
         result = env.step(action)
         self.episode_ticks += 1
         if bool(result.done[0]):
@@ -338,7 +343,7 @@ class SimBridgeNode(Node):
         self.get_logger().info(f"episode: {json.dumps(record)}")
         if self.cfg.trajectory_out:
             np.savez(self.cfg.trajectory_out, trajectory=np.asarray(self.trajectory),
-                     start=env.world.start[0], goal=env.world.goal[0],
+                     start=world[4], goal=world[5],
                      boxes=world[0], cylinders=world[1], spheres=world[2], capsules=world[3],
                      size=np.asarray(env.cfg.world.size), record=json.dumps(record))
         self.episode += 1
