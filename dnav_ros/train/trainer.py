@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from skrl import config as skrl_config
 from skrl.agents.torch import ExperimentCfg
 from skrl.agents.torch.ppo import PPO, PPO_CFG
 from skrl.memories.torch import RandomMemory
@@ -123,8 +124,15 @@ def build(
         sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
     pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
     ncfg = ncfg or NetworkConfig()
-    env = SkrlNavEnv(NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=tcfg.seed, device=device))
-    torch.manual_seed(tcfg.seed)
+    # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
+    # simulates its own worlds. (Written to skrl's documented scheme; no GPU was available to
+    # run it here.)
+    if device is None:
+        local = skrl_config.torch.local_rank
+        device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
+    seed = tcfg.seed + skrl_config.torch.rank
+    env = SkrlNavEnv(NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=seed, device=device))
+    torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
     cfg = PPO_CFG(
         rollouts=tcfg.rollouts,
