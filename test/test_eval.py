@@ -41,7 +41,24 @@ def test_untrained_rows_are_reported_not_filled(tmp_path):
     result = run_row(row, episodes=1, seeds=[0])
     assert result["status"] == NOT_TRAINED
     out = tmp_path / "results.md"
-    write_markdown([result], out, 1, [0])
+    write_markdown([result], out)
     text = out.read_text()
     assert f"*{NOT_TRAINED}*" in text and "Top-6" in text
     json.dumps(result)
+
+
+def test_shipped_base_model_reaches_the_goal_in_an_easy_preset():
+    """`dnav eval` on the shipped model, a handful of episodes in the empty arena."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "dnav_ros.cli", "eval", "--model", "builtin:dnav_base",
+         "--scenario", "empty", "--episodes", "4", "--seed", "0", "--json"],
+        capture_output=True, text=True, check=True, timeout=600,
+    ).stdout.strip().splitlines()
+    result = json.loads(out[-1])
+    assert result["episodes"] == 4 and result["scenario"] == "empty"
+    assert result["success_rate"] > 0  # at least one of the four reaches the goal
+    assert set(result) >= {"success_rate", "collision_rate", "timeout_rate", "mean_speed",
+                           "cross_rate", "seed"}
