@@ -330,16 +330,6 @@ def test_pilot_takeover_is_never_overridden() -> None:
         assert len(px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)) == 2
 
 
-def test_wire_format_against_mavsdk_server() -> None:
-    """Optional second opinion on the wire format from MAVSDK acting as an autopilot server.
-
-    Not implemented: the wheel is not installed where this suite was written, and a check
-    nobody could run once would only look like coverage. It skips either way, saying which.
-    """
-    pytest.importorskip("mavsdk", reason="mavsdk wheel not installed: optional wire check skipped")
-    pytest.skip("mavsdk is installed, but the MAVSDK autopilot-server check is not implemented")
-
-
 def test_ros_node_end_to_end() -> None:
     """The rclpy node: parameters, cmd_vel/odom in, ~/state out, ~/engage, against the fake."""
     import rclpy
