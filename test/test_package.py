@@ -4,6 +4,7 @@ import importlib.metadata
 import json
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -14,12 +15,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def installed() -> bool:
-    """pip-installed into this interpreter's prefix (as `make test` does), not a source tree."""
-    try:
-        dist = importlib.metadata.distribution("dnav_ros")
-    except importlib.metadata.PackageNotFoundError:
-        return False
-    return Path(str(dist.locate_file(""))).resolve().is_relative_to(Path(sys.prefix).resolve())
+    """pip-installed into this interpreter's site-packages (as `make test` does). Only that
+    folder is searched: the build leaves a dnav_ros.egg-info in the source tree, on sys.path."""
+    site = sysconfig.get_paths()["purelib"]
+    return any(importlib.metadata.distributions(name="dnav_ros", path=[site]))
 
 
 @pytest.mark.skipif(not installed(), reason="dnav_ros is not pip-installed in this interpreter")
