@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from collections.abc import Sequence
 
 
@@ -24,6 +25,16 @@ def build_parser() -> argparse.ArgumentParser:
     train_cli.register(sub, bench_sub)
     sim_cli.register(sub, bench_sub)
     return parser
+
+
+def print_report(report: dict, as_json: bool) -> None:
+    """A command's result: one JSON line (``--json``, for scripts and notes) or aligned lines."""
+    if as_json:
+        print(json.dumps(report))
+    else:
+        width = max((len(k) for k in report), default=0)
+        for key, value in report.items():
+            print(f"{key:>{width}}: {value}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -7,6 +7,8 @@ import json
 
 import torch
 
+from dnav_ros.cli import print_report
+
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
     p = bench_sub.add_parser(
@@ -55,11 +57,7 @@ def _bench_perception(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     result = bench_perception(args.points, args.ticks, args.warmup, args.model, args.seed)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:>24}: {value}")
+    print_report(result, args.json)
     return 0
 
 
@@ -89,7 +87,7 @@ def _eval(args: argparse.Namespace) -> int:
         "mean_speed": result["mean_speed"]["mean"],
         "cross_rate": result["crossed"]["mean"],
     }
-    print(json.dumps(line) if args.json else "\n".join(f"{k:>20}: {v}" for k, v in line.items()))
+    print_report(line, args.json)
     return 0
 
 

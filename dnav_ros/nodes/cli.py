@@ -10,6 +10,8 @@ import argparse
 import importlib
 import json
 
+from dnav_ros.cli import print_report
+
 NODES = {
     "navigator": "dnav_ros.nodes.navigator",
     "sim_bridge": "dnav_ros.nodes.sim_bridge",
@@ -117,11 +119,7 @@ def _bench_node(args: argparse.Namespace) -> int:
 
     result = bench_node(args.points, args.seconds, args.warmup, args.rate, args.model,
                         args.layout)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:>20}: {value}")
+    print_report(result, args.json)
     return 0
 
 

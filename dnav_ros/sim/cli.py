@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
+
+from dnav_ros.cli import print_report
 
 if TYPE_CHECKING:  # torch and the simulator load only when a subcommand runs
     from torch import Tensor
@@ -118,11 +119,7 @@ def _bench(args: argparse.Namespace) -> int:
         # about 3x (docs/simulator.md).
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"),
     }
-    if args.json:
-        print(json.dumps(report))
-    else:
-        for k, v in report.items():
-            print(f"{k}: {v}")
+    print_report(report, args.json)
     return 0
 
 
