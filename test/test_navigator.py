@@ -67,7 +67,13 @@ class Rig:
         assert ros.spin_until(lambda: len(self.status) > 0), "navigator publishes nothing"
 
     def _on_status(self, msg: DiagnosticArray) -> None:
-        self.status.append({kv.key: kv.value for kv in msg.status[0].values})
+        stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
+        self.status.append({"stamp": stamp, **{kv.key: kv.value for kv in msg.status[0].values}})
+
+    def state_at(self, stamp) -> str | None:
+        """The state reported by the tick stamped ``stamp`` (a builtin_interfaces/Time)."""
+        key = f"{stamp.sec}.{stamp.nanosec:09d}"
+        return next((s["state"] for s in reversed(self.status) if s["stamp"] == key), None)
 
     def header(self, frame: str = "camera_init") -> Header:
         return Header(stamp=self.node.get_clock().now().to_msg(), frame_id=frame)
@@ -149,7 +155,11 @@ def test_every_cloud_layout_reaches_the_policy(ros, model):
 
         rig.cloud_pub.publish(msg)
         assert ros.spin_until(arrived, 10.0), f"case {i} {layout} bigendian={bigendian}"
-        assert rig.state() == "navigating"
+        # The tick that gridded this cloud navigated on it (judged by that tick's own status:
+        # on a loaded machine a later tick may already see stale odometry).
+        stamp = rig.depth[-1].header.stamp
+        assert ros.spin_until(lambda stamp=stamp: rig.state_at(stamp) is not None)
+        assert rig.state_at(stamp) == "navigating"
         assert rig.cmds[-1].header.frame_id == "camera_init"
     assert rig.bins and rig.bins[-1].markers[1].points, "salient bins carry their sampled points"
 
@@ -200,7 +210,9 @@ def test_waypoints_path_and_zero_without_goal(ros, model):
 
 
 def test_bad_input_never_stops_the_node(ros, model):
-    rig = Rig(ros, model)
+    # A generous stale_timeout: what is judged here is the bad input, not a loaded machine's
+    # odometry timer (staleness has its own test above).
+    rig = Rig(ros, model, stale_timeout=2.0)
     rig.send_goal()
     no_z = PointCloud2(header=rig.header("body"), height=1, width=1, point_step=8, row_step=8,
                        fields=[PointField(name="x", offset=0, datatype=7, count=1),
