@@ -4,6 +4,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 from dnav_ros.dds import isolate_dds
 
 isolate_dds()
@@ -13,3 +15,14 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(params=["kernel", "torch"])
+def per_point_path(request, monkeypatch):
+    """Run a perception test on both implementations of the per-point work: the numba kernels
+    (the CPU default) and the torch ops (the reference and CUDA path). One semantics, one
+    set of tests."""
+    from dnav_ros.perception import kernels
+
+    monkeypatch.setattr(kernels, "wanted", lambda points, compiled: request.param == "kernel")
+    return request.param

@@ -18,6 +18,7 @@ from dnav_ros.perception.frames import yaw_matrix
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
 
+pytestmark = pytest.mark.usefixtures("per_point_path")
 CFG = PerceptionConfig()
 EYE = torch.eye(3)[None]
 ZERO3 = torch.zeros(1, 3)
@@ -170,7 +171,8 @@ def test_centroid_nearest_sampling_matches_brute_force():
     proj = project(cfg, xyz, torch.zeros(1, 1, 3), torch.zeros(1))
     bin_a = 0 * cfg.n_bins_azimuth + 3  # azimuth 0..60 deg is columns 18..23 -> m = 3
     bin_b = 0 * cfg.n_bins_azimuth + 0  # azimuth ~ -166 deg -> m = 0
-    out = sample_bins(cfg, proj.xyz, proj.range2, proj.cell, torch.tensor([[bin_a, bin_b, 5]]))
+    out = sample_bins(cfg, xyz, torch.zeros(1, 1, 3), proj.point_bin,
+                      torch.tensor([[bin_a, bin_b, 5]]))
     centroid = pts.mean(0)
     nearest = pts[(pts - centroid).norm(dim=1).argsort()[:16]]
     assert out.mask[0, 0, 0].all()

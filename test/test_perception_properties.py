@@ -2,12 +2,19 @@
 
 import math
 
+import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dnav_ros.perception import PerceptionConfig, ScanHistory, euler_to_matrix, observe
 
+pytestmark = pytest.mark.usefixtures("per_point_path")
+# per_point_path only selects an implementation, so sharing it across examples is intended.
+settings.register_profile(
+    "per_point_path", max_examples=25, deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 CFG = PerceptionConfig()
 ZERO3 = torch.zeros(1, 3)
 FINAL = torch.tensor([True])
@@ -42,7 +49,7 @@ def static_world(seed, n=600):
 seeds = st.integers(0, 10_000)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(settings.get_profile("per_point_path"))
 @given(seeds)
 def test_permuting_points_changes_nothing(seed):
     world = static_world(seed)
@@ -59,7 +66,7 @@ def test_permuting_points_changes_nothing(seed):
     assert torch.allclose(sa, sb)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(settings.get_profile("per_point_path"))
 @given(seeds, st.floats(5.01, 50.0))
 def test_points_beyond_sensing_radius_change_nothing(seed, far):
     world = static_world(seed)
@@ -74,7 +81,7 @@ def test_points_beyond_sensing_radius_change_nothing(seed, far):
     assert torch.equal(a.point_mask, b.point_mask)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(settings.get_profile("per_point_path"))
 @given(seeds, st.floats(-math.pi, math.pi))
 def test_rotating_world_and_uav_yaw_together_leaves_grid_unchanged(seed, alpha):
     world = static_world(seed)

@@ -1,4 +1,5 @@
-"""Dual-resolution spatio-temporal perception (Sec. III.C-E): pure torch, no ROS.
+"""Dual-resolution spatio-temporal perception (Sec. III.C-E): torch, plus numba kernels for
+the per-point work on CPU (same semantics, tested against each other); no ROS.
 
 One implementation, batched over environments: training runs it on B simulated envs, the
 navigator on a batch of one.

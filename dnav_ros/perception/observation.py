@@ -40,15 +40,17 @@ def observe(
     acceleration: Tensor,
     target: Tensor,
     target_is_final: Tensor,
+    compiled: bool | None = None,
 ) -> Observation:
     """Eqs. 2-8 for one control tick, batched over B environments (B = 1 onboard).
 
     Frames are processed in ring-buffer order; only the small per-frame results (grids and
-    sampled points) are put in time order, so no stored point is copied per tick.
+    sampled points) are put in time order, so no stored point is copied per tick. ``compiled``
+    picks the per-point implementation (default: the numba kernels on CPU, torch elsewhere).
     """
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
-    proj = project(cfg, history.points, offsets, psi0)
+    proj = project(cfg, history.points, offsets, psi0, compiled)
 
     order = history.order()  # [B,T]: slot of frame k
     b, t = order.shape
@@ -56,7 +58,7 @@ def observe(
     depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
     bins = bin_saliency(cfg, cell_saliency(depth))
     selected = top_bins(cfg, bins, depth[:, 0])
-    samples = sample_bins(cfg, proj.xyz, proj.range2, proj.cell, selected)
+    samples = sample_bins(cfg, history.points, offsets, proj.point_bin, selected, compiled)
     k, s = cfg.top_k, cfg.n_sample
     idx = order[:, :, None, None]
     sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 
 # The extended grid: rows 0 and H+1 catch points below/above the vertical FOV; three copies of
@@ -24,14 +25,11 @@ _AZIMUTH_COPIES = 3
 
 
 class Projection(NamedTuple):
-    """Per-frame results in slot order: depth [B,T,H,W] (m); per point: the shifted xyz
-    [B,T,3,N], |xyz|^2 [B,T,N] and the extended-grid cell [B,T,N] (map it to a bin with
-    :func:`bin_lookup`)."""
+    """Per-frame results in slot order: depth [B,T,H,W] (m) and each point's bin [B,T,N]
+    (eq. 7's n * n_bins_azimuth + m; n_bins for a point outside r_s or the FOV)."""
 
     depth: Tensor
-    xyz: Tensor
-    range2: Tensor
-    cell: Tensor
+    point_bin: Tensor
 
 
 def _extended_cells(cfg: PerceptionConfig) -> int:
@@ -57,7 +55,11 @@ def bin_lookup(cfg: PerceptionConfig, device: torch.device) -> Tensor:
 
 
 def project(
-    cfg: PerceptionConfig, points: Tensor, offsets: Tensor, psi0: Tensor
+    cfg: PerceptionConfig,
+    points: Tensor,
+    offsets: Tensor,
+    psi0: Tensor,
+    compiled: bool | None = None,
 ) -> Projection:
     """Align every stored scan to the current goal-aligned frame and grid it.
 
@@ -70,7 +72,13 @@ def project(
     truncated and points with theta_v outside [theta_min, theta_max) dropped. Eq. 5:
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W, so column W/2 looks along psi_0 (at the goal),
     v = floor((theta_v - theta_min) / d_theta). Cell depth = min d of its points, r_s if empty.
+
+    ``compiled`` (default: on CPU tensors) runs the numba kernel of
+    :mod:`dnav_ros.perception.kernels` instead of the torch ops below (the reference, and the
+    CUDA path).
     """
+    if kernels.wanted(points, compiled):
+        return Projection(*kernels.grid(cfg, points, offsets, psi0))
     b, t, _, n = points.shape
     h, w = cfg.n_elevation, cfg.n_azimuth
     r_s = cfg.sensing_radius
@@ -93,4 +101,4 @@ def project(
     grid = torch.full((b * t, 2 * ext), r_s, dtype=points.dtype, device=points.device)
     grid.scatter_reduce_(1, cell.reshape(b * t, n), dist.reshape(b * t, n), reduce="amin")
     depth = grid[:, wide : wide + h * wide].reshape(b, t, h, _AZIMUTH_COPIES, w).amin(3)
-    return Projection(depth, xyz, range2, cell.reshape(b, t, n))
+    return Projection(depth, bin_lookup(cfg, points.device)[cell.reshape(b, t, n)])

@@ -13,8 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.perception.projection import bin_lookup
 
 
 def cell_saliency(depth: Tensor) -> Tensor:
@@ -61,39 +61,48 @@ _PENALTY = 1.0e12  # m^2 added to the distance of a point outside the bin being 
 
 
 def sample_bins(
-    cfg: PerceptionConfig, xyz: Tensor, range2: Tensor, cell: Tensor, selected: Tensor
+    cfg: PerceptionConfig,
+    points: Tensor,
+    offsets: Tensor,
+    point_bin: Tensor,
+    selected: Tensor,
+    compiled: bool | None = None,
 ) -> BinSamples:
     """Centroid-nearest sampling (Sec. III.D): per selected bin and frame, the N_sample points
     nearest the centroid c_B of that bin's points in that frame; zero-padded, with a mask, when
     the bin holds fewer.
 
-    xyz [B,T,3,N], range2 = |xyz|^2 [B,T,N], cell [B,T,N] the projection's extended cell,
-    selected [B,K]. A per-env cell -> rank table (built on the small grid) gives every point its
-    bin's rank among the selected in one gather; membership is a float weight and distances use
-    |x|^2 - 2 x.c + |c|^2, so the per-bin work is two batched matmuls and one top-k.
+    points [B,T,3,N] levelled scans and offsets [B,T,3] as for
+    :func:`~dnav_ros.perception.projection.project`, point_bin [B,T,N] its per-point bins,
+    selected [B,K]. ``compiled`` as for ``project`` (default: the numba kernel on CPU).
+
+    In torch, a per-env bin -> rank table gives every point its bin's rank among the selected in
+    one gather; membership is a float weight and distances use |x|^2 - 2 x.c + |c|^2, so the
+    per-bin work is two batched matmuls and one top-k.
     """
-    b, t, _, n = xyz.shape
+    if kernels.wanted(points, compiled):
+        return BinSamples(*kernels.sample(cfg, points, offsets, point_bin, selected))
+    b, t, _, n = points.shape
     k, s = cfg.top_k, cfg.n_sample
+    flat_xyz = (points + offsets[..., None]).reshape(b * t, 3, n)
+    range2 = flat_xyz.square().sum(1, keepdim=True)  # [BT,1,N]
     # Rank of each bin among the selected ones (K for the rest), looked up per point.
-    rank = torch.full((b, cfg.n_bins + 1), k, dtype=xyz.dtype, device=xyz.device)
-    rank.scatter_(1, selected, torch.arange(k, dtype=xyz.dtype, device=xyz.device).expand(b, k))
-    lut = bin_lookup(cfg, xyz.device).expand(b, -1)
-    cell_rank = rank.gather(1, lut)  # [B, extended cells]
-    point_rank = cell_rank.gather(1, cell.reshape(b, t * n)).reshape(b * t, 1, n)
-    slots = torch.arange(k, dtype=xyz.dtype, device=xyz.device).reshape(1, k, 1)
-    outside = (point_rank - slots).abs_().clamp_(max=1.0)  # [BT,K,N]: 0 member, 1 not
+    rank = torch.full((b, cfg.n_bins + 1), k, dtype=points.dtype, device=points.device)
+    arange_k = torch.arange(k, dtype=points.dtype, device=points.device)
+    rank.scatter_(1, selected, arange_k.expand(b, k))
+    point_rank = rank.gather(1, point_bin.reshape(b, t * n).long()).reshape(b * t, 1, n)
+    outside = (point_rank - arange_k.reshape(1, k, 1)).abs_().clamp_(max=1.0)  # 0 member
     weight = 1.0 - outside
-    flat_xyz = xyz.reshape(b * t, 3, n)
     count = weight.sum(-1, keepdim=True)  # [BT,K,1]
     centroid = torch.bmm(weight, flat_xyz.transpose(1, 2)) / count.clamp_min(1.0)  # [BT,K,3]
-    dist2 = torch.baddbmm(range2.reshape(b * t, 1, n), centroid, flat_xyz, alpha=-2.0)
+    dist2 = torch.baddbmm(range2, centroid, flat_xyz, alpha=-2.0)
     dist2.add_(centroid.square().sum(-1, keepdim=True)).add_(outside.mul_(_PENALTY))
     if n < s:  # fewer stored points than samples: pad so that topk is defined
         dist2 = F.pad(dist2, (0, s - n), value=_PENALTY)
         flat_xyz = F.pad(flat_xyz, (0, s - n))
     nearest = torch.topk(dist2, s, dim=-1, largest=False, sorted=True)
     # The j-th nearest is a member iff the bin holds more than j points.
-    mask = torch.arange(s, device=xyz.device) < count
+    mask = torch.arange(s, device=points.device) < count
     idx = nearest.indices.reshape(b * t, 1, k * s).expand(-1, 3, -1)
     picked = flat_xyz.gather(2, idx).reshape(b * t, 3, k, s).permute(0, 2, 3, 1)
     picked = picked * mask[..., None]

@@ -1,0 +1,253 @@
+"""Compiled (numba) CPU path of the per-point perception work: eqs. 3-5 and 7 and the
+centroid-nearest sampling of Sec. III.D, two passes over the points each.
+
+Same semantics as the torch implementation in :mod:`~dnav_ros.perception.projection` and
+:mod:`~dnav_ros.perception.saliency`, which stays the reference and the CUDA path; the
+perception tests run on both, and ``test_perception_kernels`` compares them point for point.
+On a CPU the torch version is bound by per-op dispatch and by a dozen passes over the points
+(about 2 ms of an onboard tick here); the kernels need about 0.6 ms.
+
+Cell indices come from a branch-free polynomial atan2 (error 1e-9 rad) in float64, so the
+point loop vectorises; torch decides cells with float32 atan2/asin. The two paths can
+therefore differ for a point within ~1e-6 rad of a cell edge, and only there.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numba as nb
+import numpy as np
+import torch
+from torch import Tensor
+
+from dnav_ros.perception.config import PerceptionConfig
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
+    # kernels and tensor ops alternate, as they do every tick. The workqueue layer's threads
+    # sleep between launches. Must be set before the first parallel launch.
+    nb.config.THREADING_LAYER = "workqueue"
+
+# fastmath without "nnan"/"ninf": inf thresholds stand for elevations beyond +-90 deg.
+JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
+EDGE_TOLERANCE = 1e-6  # rad: about float32 resolution; see _cells_frame
+_PARALLEL_FRAMES = 8  # below this many frames a parallel launch costs more than it saves
+
+
+def wanted(points: Tensor, compiled: bool | None) -> bool:
+    """Whether to run these kernels: asked for explicitly, else for every CPU tensor."""
+    return points.device.type == "cpu" if compiled is None else compiled
+
+
+# atan(a) = a * P(a^2) on [0, 1], least squares on Chebyshev nodes: max error 1e-9 rad.
+_ATAN = (
+    0.9999999841273958, -0.33333194735780913, 0.19996625981582908, -0.14248418055929127,
+    0.10882235116624223, -0.08222721954404717, 0.055144646947767134, -0.028581811716049312,
+    0.009606519305872476, -0.0015164396580299548,
+)
+
+
+@nb.njit(**JIT)
+def _atan2_abs(ay, ax):
+    """atan2(ay, ax) for ay, ax >= 0, in [0, pi/2]: branch-free so the point loop vectorises."""
+    a = min(ay, ax) / max(max(ay, ax), 1e-300)
+    s = a * a
+    c = _ATAN
+    p = c[9]
+    for k in range(8, -1, -1):
+        p = p * s + c[k]
+    r = a * p
+    return 0.5 * math.pi - r if ay > ax else r
+
+
+@nb.njit(**JIT)
+def _cells_frame(points, offset, cos_b, sin_b, r2_max, phi_scale, theta_min, theta_scale,
+                 n_elevation, n_azimuth, cell, dist):
+    """Eqs. 3-5 per point, vectorised: the cell v * W + u (H * W: dropped) and d.
+
+    u = floor((phi_h - psi_0 + pi) / d_phi) mod W with phi_h - psi_0 + pi the angle of (x, y)
+    rotated by beta = pi - psi_0; v = floor((theta_v - theta_min) / d_theta) with theta_v from
+    atan2(z, |xy|) (= asin(z / d)). EDGE_TOLERANCE is added before each floor: a point that
+    close to a cell edge counts as on it and takes the cell the edge starts, as floor does for
+    a point exactly on it. Without it, rounding would decide -- a point straight at the goal
+    (on the edge of column W/2) would land on either side depending on how psi_0 was rounded.
+    """
+    ox, oy, oz = offset[0], offset[1], offset[2]
+    dropped = n_elevation * n_azimuth
+    for i in range(points.shape[1]):
+        x = np.float64(points[0, i] + ox)
+        y = np.float64(points[1, i] + oy)
+        z = np.float64(points[2, i] + oz)
+        rho2 = x * x + y * y
+        range2 = rho2 + z * z
+        origin = rho2 == 0.0  # atan2(0, 0) = 0: phi_h = 0, the direction (cos, sin)(beta)
+        xr = cos_b if origin else cos_b * x - sin_b * y
+        yr = sin_b if origin else sin_b * x + cos_b * y
+        alpha = _atan2_abs(abs(yr), abs(xr))
+        alpha = math.pi - alpha if xr < 0.0 else alpha
+        alpha = 2.0 * math.pi - alpha if yr < 0.0 else alpha  # [0, 2 pi]
+        u = int((alpha + EDGE_TOLERANCE) * phi_scale)
+        u = u - n_azimuth if u >= n_azimuth else u
+        theta = _atan2_abs(abs(z), math.sqrt(rho2))
+        theta = -theta if z < 0.0 else theta
+        v = math.floor((theta - theta_min + EDGE_TOLERANCE) * theta_scale)
+        keep = (range2 <= r2_max) & (v >= 0) & (v < n_elevation)
+        cell[i] = v * n_azimuth + u if keep else dropped
+        dist[i] = math.sqrt(range2)
+
+
+@nb.njit(**JIT)
+def _grid_frame(points, offset, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+    """One frame: per-point cells (vectorised pass), then the min-range scatter of eq. 5 and
+    each point's bin (eq. 7) through the cell -> bin table (a scalar pass, branch-free)."""
+    n = points.shape[1]
+    n_elevation, n_azimuth = ints[0], ints[1]
+    cell = np.empty(n, np.int64)
+    dist = np.empty(n, np.float32)
+    _cells_frame(points, offset, cos_b, sin_b, consts[0], consts[1], consts[2], consts[3],
+                 n_elevation, n_azimuth, cell, dist)
+    flat = depth.reshape(-1)  # H * W cells plus one that collects the dropped points
+    for i in range(n):
+        c = cell[i]
+        flat[c] = min(flat[c], dist[i])
+        point_bin[i] = cell_bin[c]
+
+
+@nb.njit(**JIT)
+def _grid_serial(points, offsets, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+    for b in range(points.shape[0]):
+        for t in range(points.shape[1]):
+            _grid_frame(points[b, t], offsets[b, t], cos_b[b], sin_b[b], consts, ints,
+                        cell_bin, depth[b, t], point_bin[b, t])
+
+
+@nb.njit(parallel=True, **JIT)
+def _grid_parallel(points, offsets, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+    n_t = points.shape[1]
+    for f in nb.prange(points.shape[0] * n_t):
+        b, t = f // n_t, f % n_t
+        _grid_frame(points[b, t], offsets[b, t], cos_b[b], sin_b[b], consts, ints,
+                    cell_bin, depth[b, t], point_bin[b, t])
+
+
+_TABLES: dict[PerceptionConfig, tuple[np.ndarray, ...]] = {}
+
+
+def _tables(cfg: PerceptionConfig) -> tuple[np.ndarray, ...]:
+    """Scalars of eqs. 4-5 and the cell -> bin table of eq. 7 (the extra dropped cell maps to
+    n_bins)."""
+    if cfg not in _TABLES:
+        consts = np.array(
+            [
+                cfg.sensing_radius**2,
+                1.0 / cfg.azimuth_step,
+                math.radians(cfg.elevation_min_deg),
+                1.0 / cfg.elevation_step,
+            ]
+        )
+        ints = np.array([cfg.n_elevation, cfg.n_azimuth], dtype=np.int64)
+        v, u = np.divmod(np.arange(cfg.n_elevation * cfg.n_azimuth), cfg.n_azimuth)
+        cell_bin = (v // cfg.bin_elevation_cells) * cfg.n_bins_azimuth + u // cfg.bin_azimuth_cells
+        cell_bin = np.append(cell_bin, cfg.n_bins).astype(np.int32)
+        _TABLES[cfg] = (consts, ints, cell_bin)
+    return _TABLES[cfg]
+
+
+def grid(
+    cfg: PerceptionConfig, points: Tensor, offsets: Tensor, psi0: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Depth grids [B,T,H,W] and each point's bin [B,T,N] (int32, n_bins for none); the
+    arguments and meaning of :func:`dnav_ros.perception.projection.project`."""
+    b, t, _, n = points.shape
+    h, w = cfg.n_elevation, cfg.n_azimuth
+    consts, ints, cell_bin = _tables(cfg)
+    beta = math.pi - psi0.double().numpy()
+    depth = np.full((b, t, h * w + 1), cfg.sensing_radius, np.float32)
+    point_bin = np.empty((b, t, n), np.int32)
+    run = _grid_parallel if b * t >= _PARALLEL_FRAMES else _grid_serial
+    run(points.numpy(), offsets.float().numpy(), np.cos(beta), np.sin(beta), consts, ints,
+        cell_bin, depth, point_bin)
+    return torch.from_numpy(depth[..., : h * w].reshape(b, t, h, w)), torch.from_numpy(point_bin)
+
+
+@nb.njit(**JIT)
+def _sample_frame(points, offset, point_bin, rank, out, mask, total, best_d, best_i):
+    """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
+    K for the others: row K of ``total`` and ``best_d`` collects them and is never sampled)."""
+    k, s = out.shape[0], out.shape[1]
+    ox, oy, oz = offset[0], offset[1], offset[2]
+    total[:] = 0.0  # columns x, y, z, count
+    for i in range(points.shape[1]):
+        r = rank[point_bin[i]]
+        total[r, 0] += points[0, i] + ox
+        total[r, 1] += points[1, i] + oy
+        total[r, 2] += points[2, i] + oz
+        total[r, 3] += 1.0
+    for r in range(k):
+        total[r, :3] /= max(total[r, 3], 1.0)
+    best_d[:k] = np.inf
+    best_d[k] = -np.inf  # nothing is nearer than that: the other bins' points are skipped
+    for i in range(points.shape[1]):
+        r = rank[point_bin[i]]
+        dx = points[0, i] + ox - total[r, 0]
+        dy = points[1, i] + oy - total[r, 1]
+        dz = points[2, i] + oz - total[r, 2]
+        d = dx * dx + dy * dy + dz * dz
+        if d >= best_d[r, s - 1]:
+            continue
+        j = s - 1  # insertion into the sorted S nearest; equal distances keep point order
+        while j > 0 and best_d[r, j - 1] > d:
+            best_d[r, j] = best_d[r, j - 1]
+            best_i[r, j] = best_i[r, j - 1]
+            j -= 1
+        best_d[r, j] = d
+        best_i[r, j] = i
+    for r in range(k):
+        for j in range(s):
+            valid = j < total[r, 3]
+            mask[r, j] = valid
+            if valid:
+                i = best_i[r, j]
+                out[r, j, 0] = points[0, i] + ox
+                out[r, j, 1] = points[1, i] + oy
+                out[r, j, 2] = points[2, i] + oz
+            else:
+                out[r, j] = 0.0
+
+
+@nb.njit(**JIT)
+def _sample_serial(points, offsets, point_bin, ranks, out, mask):
+    k, s = out.shape[2], out.shape[3]
+    total, best_d, best_i = np.empty((k + 1, 4)), np.empty((k + 1, s)), np.empty((k, s), np.int64)
+    for b in range(points.shape[0]):
+        for t in range(points.shape[1]):
+            _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
+                          mask[b, t], total, best_d, best_i)
+
+
+@nb.njit(parallel=True, **JIT)
+def _sample_parallel(points, offsets, point_bin, ranks, out, mask):
+    n_t, k, s = points.shape[1], out.shape[2], out.shape[3]
+    for f in nb.prange(points.shape[0] * n_t):
+        b, t = f // n_t, f % n_t
+        _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
+                      mask[b, t], np.empty((k + 1, 4)), np.empty((k + 1, s)),
+                      np.empty((k, s), np.int64))
+
+
+def sample(
+    cfg: PerceptionConfig, points: Tensor, offsets: Tensor, point_bin: Tensor, selected: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Sampled points [B,T,K,S,3] (shifted levelled axes) and mask [B,T,K,S]; the arguments and
+    meaning of :func:`dnav_ros.perception.saliency.sample_bins`."""
+    b, t = points.shape[:2]
+    k, s = cfg.top_k, cfg.n_sample
+    ranks = np.full((b, cfg.n_bins + 1), k, np.int64)
+    np.put_along_axis(ranks, selected.numpy(), np.arange(k)[None, :], axis=1)
+    out = np.empty((b, t, k, s, 3), np.float32)
+    mask = np.empty((b, t, k, s), np.bool_)
+    run = _sample_parallel if b * t >= _PARALLEL_FRAMES else _sample_serial
+    run(points.numpy(), offsets.float().numpy(), point_bin.numpy(), ranks, out, mask)
+    return torch.from_numpy(out), torch.from_numpy(mask)

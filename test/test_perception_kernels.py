@@ -1,0 +1,92 @@
+"""The numba kernels (CPU default) against the torch reference on LiDAR-sized inputs.
+
+The hand-computed and property tests run on both paths already (the per_point_path fixture);
+this checks the two agree point for point on realistic clouds, through the serial (a batch of
+one) and the parallel (many envs) launches.
+"""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.eval.scan_sequence import scan_sequence
+from dnav_ros.perception import PerceptionConfig, ScanHistory
+from dnav_ros.perception.frames import reference_yaw
+from dnav_ros.perception.projection import project
+from dnav_ros.perception.saliency import sample_bins
+
+CFG = PerceptionConfig()
+
+
+def filled_history(envs: int, compact: bool) -> tuple[ScanHistory, torch.Tensor, torch.Tensor]:
+    """Three 20,000-point scans per env (a different scene each), and the tick's offsets and
+    reference yaws."""
+    history = ScanHistory(CFG, envs, max_points=None if compact else 20000)
+    seqs = [list(itertools.islice(scan_sequence(20000, seed=i), 3)) for i in range(envs)]
+    for k in range(3):
+        history.push(
+            torch.stack([s[k].points_body for s in seqs]), None,
+            torch.stack([s[k].rotation for s in seqs]), torch.stack([s[k].position for s in seqs]),
+        )
+    position = torch.stack([s[-1].position for s in seqs])
+    goal = position + torch.tensor([[30.0, 0.0, 0.0]]) + torch.linspace(-20, 20, envs)[:, None]
+    return history, history.positions - position[:, None], reference_yaw(position, goal)
+
+
+def distance_to_cell_edge(xyz: np.ndarray, psi0: float) -> np.ndarray:
+    """Angular distance (rad) of each point [3,N] to its nearest azimuth or elevation edge."""
+    x, y, z = xyz.astype(np.float64)
+    azimuth = (np.arctan2(y, x) - psi0 + math.pi) / CFG.azimuth_step
+    elevation = (np.arctan2(z, np.hypot(x, y)) - math.radians(CFG.elevation_min_deg))
+    elevation /= CFG.elevation_step
+    to_edge = np.minimum(
+        np.abs(azimuth - np.round(azimuth)) * CFG.azimuth_step,
+        np.abs(elevation - np.round(elevation)) * CFG.elevation_step,
+    )
+    return to_edge
+
+
+@pytest.mark.parametrize("envs,compact", [(1, True), (4, False)], ids=["serial", "parallel"])
+def test_grid_matches_torch(envs, compact):
+    history, offsets, psi0 = filled_history(envs, compact)
+    fast = project(CFG, history.points, offsets, psi0, compiled=True)
+    ref = project(CFG, history.points, offsets, psi0, compiled=False)
+    assert fast.depth.shape == ref.depth.shape
+    assert torch.allclose(fast.depth, ref.depth, atol=1e-5)
+    differ = (fast.point_bin.long() != ref.point_bin).nonzero().tolist()
+    gridded = int((ref.point_bin < CFG.n_bins).sum())
+    assert gridded > 10_000 * envs  # a good share of the points lies inside r_s and the FOV
+    assert len(differ) <= 1e-4 * history.points[..., 0, :].numel()
+    for b, t, i in differ:  # only float rounding at a cell edge may disagree
+        xyz = (history.points[b, t, :, i] + offsets[b, t]).numpy()[:, None]
+        assert distance_to_cell_edge(xyz, float(psi0[b]))[0] < 1e-5
+
+
+@pytest.mark.parametrize("envs,compact", [(1, True), (4, False)], ids=["serial", "parallel"])
+def test_sampling_matches_torch(envs, compact):
+    history, offsets, psi0 = filled_history(envs, compact)
+    point_bin = project(CFG, history.points, offsets, psi0, compiled=True).point_bin
+    gen = torch.Generator().manual_seed(envs)
+    selected = torch.stack([torch.randperm(CFG.n_bins, generator=gen)[: CFG.top_k]
+                            for _ in range(envs)])
+    fast = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=True)
+    ref = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=False)
+    assert torch.equal(fast.mask, ref.mask)
+    assert fast.mask.any(-1).sum() >= envs * 3  # some selected bins hold points
+    xyz = (history.points + offsets[..., None]).double()
+    for b, t, k in itertools.product(range(envs), range(3), range(CFG.top_k)):
+        members = xyz[b, t][:, point_bin[b, t] == selected[b, k]].T
+        centroid = members.mean(0) if len(members) else torch.zeros(3)
+        nearest = members[(members - centroid).norm(dim=1).argsort()[: CFG.n_sample]]
+        n = len(nearest)
+        assert int(fast.mask[b, t, k].sum()) == n
+        # The kernel picks exactly the brute-force N_sample nearest, nearest first ...
+        assert torch.allclose(fast.points[b, t, k, :n].double(), nearest, atol=1e-6)
+        assert not fast.points[b, t, k, n:].any()
+        # ... and torch the same up to near-ties, which its float32 |x|^2 - 2x.c + |c|^2 can
+        # swap: its points are as near, rank by rank.
+        near_ref = (ref.points[b, t, k, :n].double() - centroid).norm(dim=1).sort().values
+        assert torch.allclose(near_ref, (nearest - centroid).norm(dim=1), atol=1e-5)
