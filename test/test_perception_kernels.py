@@ -13,8 +13,9 @@ import pytest
 import torch
 
 from dnav_ros.eval.scan_sequence import scan_sequence
-from dnav_ros.perception import PerceptionConfig, ScanHistory
+from dnav_ros.perception import PerceptionConfig, ScanHistory, kernels
 from dnav_ros.perception.frames import reference_yaw
+from dnav_ros.perception.history import FAR
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import sample_bins
 
@@ -90,3 +91,27 @@ def test_sampling_matches_torch(envs, compact):
         # swap: its points are as near, rank by rank.
         near_ref = (ref.points[b, t, k, :n].double() - centroid).norm(dim=1).sort().values
         assert torch.allclose(near_ref, (nearest - centroid).norm(dim=1), atol=1e-5)
+
+
+def test_levelled_history_matches_torch(monkeypatch):
+    """Eq. 2's levelling, NaN/inf and radius drops of ScanHistory.push on both paths."""
+    cloud = next(iter(scan_sequence(20000, seed=5)))
+    body = cloud.points_body.clone()
+    body[::97] = float("nan")
+    body[1::89, 2] = float("inf")
+    valid = torch.rand(1, len(body), generator=torch.Generator().manual_seed(0)) > 0.1
+    stored = {}
+    for path in ("kernel", "torch"):
+        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        for envs, compact in ((1, True), (2, False)):
+            history = ScanHistory(CFG, envs, max_points=None if compact else 20000)
+            history.push(body.expand(envs, -1, -1), valid.expand(envs, -1),
+                         cloud.rotation.expand(envs, 3, 3), cloud.position.expand(envs, 3))
+            kept = history.points[0, 0][:, history.points[0, 0, 0] < FAR]
+            order = kept[0].argsort()  # the kernel keeps order, torch's batched path positions
+            stored[path, envs] = (kept[:, order], history.counts.clone())
+    for envs in (1, 2):
+        fast, ref = stored["kernel", envs], stored["torch", envs]
+        assert torch.equal(fast[1], ref[1])
+        assert 0 < int(fast[1][0, 0]) < len(body) * 0.9
+        assert torch.allclose(fast[0], ref[0], atol=1e-5)

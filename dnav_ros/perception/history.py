@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 
 FAR = 1.0e6  # metres: sentinel coordinate of a dropped or padding point
@@ -50,7 +51,7 @@ class ScanHistory:
         self.positions = torch.zeros(batch_size, t, 3, device=self.device)
         self.head = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self.filled = torch.zeros(batch_size, dtype=torch.bool, device=self.device)
-        self._keep_radius2 = (cfg.sensing_radius + cfg.history_margin) ** 2
+        self._keep_radius = cfg.sensing_radius + cfg.history_margin
         self._frames = torch.arange(t, device=self.device)
 
     @property
@@ -82,16 +83,22 @@ class ScanHistory:
         copies of this scan (a new episode starts with zero temporal difference, not with the
         last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
         """
-        levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
-        levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
-        keep = levelled.square().sum(1) <= self._keep_radius2  # [B,N]
-        if valid is not None:
-            keep &= valid
-        if self.compact and self.batch_size == 1:
-            self._push_one(levelled[0], keep[0], position[0], scanned, reset)
-            return
-        if not self.compact:
+        if kernels.wanted(points_body, None):
+            levelled, count = kernels.level(points_body, valid, rotation, self._keep_radius, FAR)
+            if self.compact and self.batch_size == 1:  # the kernel put the kept points first
+                self._push_one(levelled[0, :, : int(count[0])], position[0], scanned, reset)
+                return
+        else:
+            levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
+            levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
+            keep = levelled.square().sum(1) <= self._keep_radius**2  # [B,N]
+            if valid is not None:
+                keep &= valid
+            if self.compact and self.batch_size == 1:
+                self._push_one(levelled[0][:, keep[0]], position[0], scanned, reset)
+                return
             levelled = levelled.masked_fill_(~keep[:, None, :], FAR)
+            count = keep.sum(1)
         n = levelled.shape[2]
 
         take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
@@ -101,8 +108,11 @@ class ScanHistory:
         advance = take & ~fill
         self.head = torch.where(advance, (self.head + 1) % self.cfg.history, self.head)
         if self.compact:
-            self._fit(n, take, fill)
-        count = keep.sum(1)
+            kept = self.counts.clone()
+            envs = torch.arange(self.batch_size, device=self.device)
+            kept[envs[take], self.head[take]] = 0  # the slot being overwritten
+            kept[fill] = 0
+            self._fit(max(n, int(kept.max())))
 
         # The newest scan into the head slot of every env that took one, ...
         env = take.nonzero().squeeze(1)
@@ -120,25 +130,19 @@ class ScanHistory:
         self.filled |= take
 
     def _push_one(
-        self,
-        levelled: Tensor,
-        keep: Tensor,
-        position: Tensor,
-        scanned: Tensor | None,
-        reset: Tensor | None,
+        self, points: Tensor, position: Tensor, scanned: Tensor | None, reset: Tensor | None
     ) -> None:
-        """The onboard case (one env, clouds of any size): the scan compacted to the points
-        that can matter, written with plain slicing (no per-env index tensors)."""
+        """The onboard case (one env, clouds of any size): the scan's kept points [3,n]
+        written with plain slicing (no per-env index tensors)."""
         if scanned is not None and not bool(scanned[0]):
             return
-        # index_select along the last dim of a 2-D tensor: ~20x faster than on a 3-D view.
-        points = levelled.index_select(1, keep.nonzero().squeeze(1))
         n = points.shape[1]
         fresh = not bool(self.filled[0]) or (reset is not None and bool(reset[0]))
         head = int(self.head[0]) if fresh else (int(self.head[0]) + 1) % self.cfg.history
-        take = torch.ones(1, dtype=torch.bool, device=self.device)
         self.head[0] = head
-        self._fit(n, take, torch.tensor([fresh], device=self.device))
+        counts = self.counts[0].tolist()
+        kept = [] if fresh else [c for slot, c in enumerate(counts) if slot != head]
+        self._fit(max([n, *kept]))
         slots = slice(None) if fresh else head
         self.points[0, slots, :, :n] = points
         self.points[0, slots, :, n:] = FAR
@@ -146,17 +150,13 @@ class ScanHistory:
         self.positions[0, slots] = position
         self.filled[0] = True
 
-    def _fit(self, n: int, take: Tensor, fill: Tensor) -> None:
-        """Size the buffer to the largest scan that will be in the window after this push.
+    def _fit(self, needed: int) -> None:
+        """Size the buffer to ``needed``, the largest scan that will be in the window after
+        this push.
 
         Grown or shrunk as clouds change, so one huge cloud slows perception only while it is
         part of the history.
         """
-        kept = self.counts.clone()
-        envs = torch.arange(self.batch_size, device=self.device)
-        kept[envs[take], self.head[take]] = 0  # the slot being overwritten
-        kept[fill] = 0
-        needed = max(n, int(kept.max()))
         # Shrink only past 20 % slack: reallocating on every scan would cost more than it saves.
         if needed <= self.capacity and needed * 5 >= self.capacity * 4:
             return

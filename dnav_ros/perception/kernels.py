@@ -173,23 +173,30 @@ def grid(
 
 
 @nb.njit(**JIT)
-def _sample_frame(points, offset, point_bin, rank, out, mask, total, best_d, best_i):
+def _sample_frame(points, offset, point_bin, rank, out, mask):
     """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
-    K for the others: row K of ``total`` and ``best_d`` collects them and is never sampled)."""
+    K for the others): one pass sums each bin's points and lists the members, the second
+    ranks only the members."""
     k, s = out.shape[0], out.shape[1]
     ox, oy, oz = offset[0], offset[1], offset[2]
-    total[:] = 0.0  # columns x, y, z, count
+    total = np.zeros((k, 4))  # x, y, z, count
+    member = np.empty(points.shape[1], np.int64)
+    m = 0
     for i in range(points.shape[1]):
         r = rank[point_bin[i]]
-        total[r, 0] += points[0, i] + ox
-        total[r, 1] += points[1, i] + oy
-        total[r, 2] += points[2, i] + oz
-        total[r, 3] += 1.0
+        if r < k:
+            total[r, 0] += points[0, i] + ox
+            total[r, 1] += points[1, i] + oy
+            total[r, 2] += points[2, i] + oz
+            total[r, 3] += 1.0
+            member[m] = i
+            m += 1
     for r in range(k):
         total[r, :3] /= max(total[r, 3], 1.0)
-    best_d[:k] = np.inf
-    best_d[k] = -np.inf  # nothing is nearer than that: the other bins' points are skipped
-    for i in range(points.shape[1]):
+    best_d = np.full((k, s), np.inf)
+    best_i = np.zeros((k, s), np.int64)
+    for j in range(m):
+        i = member[j]
         r = rank[point_bin[i]]
         dx = points[0, i] + ox - total[r, 0]
         dy = points[1, i] + oy - total[r, 1]
@@ -197,44 +204,48 @@ def _sample_frame(points, offset, point_bin, rank, out, mask, total, best_d, bes
         d = dx * dx + dy * dy + dz * dz
         if d >= best_d[r, s - 1]:
             continue
-        j = s - 1  # insertion into the sorted S nearest; equal distances keep point order
-        while j > 0 and best_d[r, j - 1] > d:
-            best_d[r, j] = best_d[r, j - 1]
-            best_i[r, j] = best_i[r, j - 1]
-            j -= 1
-        best_d[r, j] = d
-        best_i[r, j] = i
+        q = s - 1  # insertion into the sorted S nearest; equal distances keep point order
+        while q > 0 and best_d[r, q - 1] > d:
+            best_d[r, q] = best_d[r, q - 1]
+            best_i[r, q] = best_i[r, q - 1]
+            q -= 1
+        best_d[r, q] = d
+        best_i[r, q] = i
     for r in range(k):
-        for j in range(s):
-            valid = j < total[r, 3]
-            mask[r, j] = valid
-            if valid:
-                i = best_i[r, j]
-                out[r, j, 0] = points[0, i] + ox
-                out[r, j, 1] = points[1, i] + oy
-                out[r, j, 2] = points[2, i] + oz
-            else:
-                out[r, j] = 0.0
+        for q in range(s):
+            valid = q < total[r, 3]
+            mask[r, q] = valid
+            i = best_i[r, q]
+            out[r, q, 0] = points[0, i] + ox if valid else 0.0
+            out[r, q, 1] = points[1, i] + oy if valid else 0.0
+            out[r, q, 2] = points[2, i] + oz if valid else 0.0
+
+
+@nb.njit(**JIT)
+def _ranks(selected, n_bins):
+    """rank[b, bin] = the bin's slot among env b's selected, K for the others (and none)."""
+    ranks = np.full((selected.shape[0], n_bins + 1), selected.shape[1], np.int64)
+    for b in range(selected.shape[0]):
+        for r in range(selected.shape[1]):
+            ranks[b, selected[b, r]] = r
+    return ranks
 
 
 @nb.njit(**JIT)
 def _sample_serial(points, offsets, point_bin, ranks, out, mask):
-    k, s = out.shape[2], out.shape[3]
-    total, best_d, best_i = np.empty((k + 1, 4)), np.empty((k + 1, s)), np.empty((k, s), np.int64)
     for b in range(points.shape[0]):
         for t in range(points.shape[1]):
             _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
-                          mask[b, t], total, best_d, best_i)
+                          mask[b, t])
 
 
 @nb.njit(parallel=True, **JIT)
 def _sample_parallel(points, offsets, point_bin, ranks, out, mask):
-    n_t, k, s = points.shape[1], out.shape[2], out.shape[3]
+    n_t = points.shape[1]
     for f in nb.prange(points.shape[0] * n_t):
         b, t = f // n_t, f % n_t
         _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
-                      mask[b, t], np.empty((k + 1, 4)), np.empty((k + 1, s)),
-                      np.empty((k, s), np.int64))
+                      mask[b, t])
 
 
 def sample(
@@ -244,10 +255,49 @@ def sample(
     meaning of :func:`dnav_ros.perception.saliency.sample_bins`."""
     b, t = points.shape[:2]
     k, s = cfg.top_k, cfg.n_sample
-    ranks = np.full((b, cfg.n_bins + 1), k, np.int64)
-    np.put_along_axis(ranks, selected.numpy(), np.arange(k)[None, :], axis=1)
+    ranks = _ranks(selected.numpy(), cfg.n_bins)
     out = np.empty((b, t, k, s, 3), np.float32)
     mask = np.empty((b, t, k, s), np.bool_)
     run = _sample_parallel if b * t >= _PARALLEL_FRAMES else _sample_serial
     run(points.numpy(), offsets.float().numpy(), point_bin.numpy(), ranks, out, mask)
     return torch.from_numpy(out), torch.from_numpy(mask)
+
+
+@nb.njit(**JIT)
+def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
+    """Eq. 2 without the final yaw for one scan: body -> levelled world axes, the points kept
+    (finite, valid, within keep_radius) moved to the front in order, the rest set to ``far``."""
+    n = 0
+    for i in range(points_body.shape[0]):
+        px, py, pz = points_body[i, 0], points_body[i, 1], points_body[i, 2]
+        x = rotation[0, 0] * px + rotation[0, 1] * py + rotation[0, 2] * pz
+        y = rotation[1, 0] * px + rotation[1, 1] * py + rotation[1, 2] * pz
+        z = rotation[2, 0] * px + rotation[2, 1] * py + rotation[2, 2] * pz
+        # NaN fails the comparison, inf exceeds the radius: both are dropped. Branch-free
+        # compaction: every point is written at n, n advances only past the kept ones.
+        keep = valid[i] and x * x + y * y + z * z <= keep_radius2
+        out[0, n], out[1, n], out[2, n] = x, y, z
+        n += keep
+    out[:, n:] = far
+    return n
+
+
+@nb.njit(**JIT)
+def _level(points_body, valid, rotation, keep_radius2, far, out, counts):
+    for b in range(points_body.shape[0]):
+        counts[b] = _level_frame(points_body[b], valid[b], rotation[b], keep_radius2, far, out[b])
+
+
+def level(
+    points_body: Tensor, valid: Tensor | None, rotation: Tensor, keep_radius: float, far: float
+) -> tuple[Tensor, Tensor]:
+    """Levelled scans [B,3,N], each env's kept points first and ``far`` after, and the kept
+    counts [B]; see :meth:`dnav_ros.perception.history.ScanHistory.push`."""
+    b, n, _ = points_body.shape
+    if valid is None:
+        valid = torch.ones(b, n, dtype=torch.bool)
+    out = np.empty((b, 3, n), np.float32)
+    counts = np.empty(b, np.int64)
+    _level(points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
+           keep_radius**2, far, out, counts)
+    return torch.from_numpy(out), torch.from_numpy(counts)
