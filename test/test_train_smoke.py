@@ -68,3 +68,22 @@ def test_smoke_training_run(tmp_path):
 
     export_policy(network, pcfg, ncfg, tmp_path / "m.pt", onnx=False)
     assert load_policy(tmp_path / "m.pt", pcfg).module is not None
+
+
+def test_resume_keeps_the_runs_own_settings(tmp_path):
+    """`dnav train --run R --resume` continues R to the length (and stage) it was started
+    with; flags given with it still win."""
+    from dnav_ros.cli import build_parser
+    from dnav_ros.config import to_dict
+    from dnav_ros.train.cli import train_config
+
+    started = TrainConfig(stage="mission", envs=8, timesteps=100_000, learning_rate=2e-4)
+    (tmp_path / "train_config.json").write_text(json.dumps(to_dict(started)))
+    parser = build_parser()
+    resumed = train_config(parser.parse_args(["train", "--run", str(tmp_path), "--resume"]))
+    assert resumed == started
+    overridden = train_config(parser.parse_args(
+        ["train", "--run", str(tmp_path), "--resume", "--timesteps", "200000"]))
+    assert overridden.timesteps == 200_000 and overridden.stage == "mission"
+    fresh = train_config(parser.parse_args(["train", "--run", str(tmp_path)]))
+    assert fresh == TrainConfig()  # without --resume the run's file is not read

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from pathlib import Path
 
 from dnav_ros.train.config import STAGES, TrainConfig
@@ -17,17 +18,19 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
         description="Two-stage PPO (Sec. III.F). Runs for hours on a CPU: start it with nohup "
         "and a log file; it checkpoints every --checkpoint-minutes and resumes with --resume.",
     )
-    p.add_argument("--stage", choices=STAGES, default="base")
+    p.add_argument("--stage", choices=STAGES, default=None,
+                   help="default: the resumed run's stage, else base")
     p.add_argument("--run", required=True, help="run directory (checkpoints, TensorBoard, log)")
     p.add_argument("--config", help="YAML with TrainConfig fields (CLI flags override it)")
     p.add_argument("--init", help="start from this dnav checkpoint (mission stage: the base run's)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run with its own settings (flags override them)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available)")
     p.add_argument("--export", help="export the final policy here (.pt + sidecar + .onnx)")
     p.add_argument("--curves", help="write the training curves of the run to this PNG")
     for field in dataclasses.fields(TrainConfig):
         if field.name == "stage":
-            continue
+            continue  # --stage above: a choice, not a free string
         p.add_argument(
             "--" + field.name.replace("_", "-"), type=type(field.default), default=None,
             help=f"default {field.default!r}",
@@ -35,21 +38,30 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.set_defaults(func=_train)
 
 
-def _train(args: argparse.Namespace) -> int:
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The run's settings: a resumed run's own train_config.json, then --config, then flags
+    (so ``--resume`` alone continues a run to the length it was started with)."""
     from dnav_ros.config import from_dict
-    from dnav_ros.train.trainer import train
 
-    values: dict = {}
+    values: dict = {"stage": "base"}
+    saved = Path(args.run) / "train_config.json"
+    if args.resume and saved.exists():
+        values.update(json.loads(saved.read_text()))
     if args.config:
         import yaml
 
         values.update(yaml.safe_load(Path(args.config).read_text()) or {})
-    values["stage"] = args.stage
     for field in dataclasses.fields(TrainConfig):
-        given = getattr(args, field.name, None) if field.name != "stage" else None
+        given = getattr(args, field.name, None)
         if given is not None:
             values[field.name] = given
-    tcfg = from_dict(TrainConfig, values)
+    return from_dict(TrainConfig, values)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from dnav_ros.train.trainer import train
+
+    tcfg = train_config(args)
     checkpoint = train(
         tcfg,
         Path(args.run),
@@ -67,6 +79,6 @@ def _train(args: argparse.Namespace) -> int:
     if args.curves:
         from dnav_ros.train.curves import plot_curves
 
-        plot_curves(Path(args.run), Path(args.curves), f"dnav train --stage {args.stage}")
+        plot_curves(Path(args.run), Path(args.curves), f"dnav train --stage {tcfg.stage}")
         print(f"[dnav train] curves {args.curves}")
     return 0
