@@ -55,6 +55,9 @@ def test_grid_matches_torch(envs, compact):
     history, offsets, psi0 = filled_history(envs, compact)
     fast = project(CFG, history.points, offsets, psi0, compiled=True)
     ref = project(CFG, history.points, offsets, psi0, compiled=False)
+    # Stopping at the stored counts (what observe does) skips only padding.
+    counted = project(CFG, history.points, offsets, psi0, history.counts, compiled=True)
+    assert torch.equal(counted.depth, fast.depth) and torch.equal(counted.point_bin, fast.point_bin)
     assert fast.depth.shape == ref.depth.shape
     assert torch.allclose(fast.depth, ref.depth, atol=1e-5)
     differ = (fast.point_bin.long() != ref.point_bin).nonzero().tolist()
@@ -75,6 +78,9 @@ def test_sampling_matches_torch(envs, compact):
                             for _ in range(envs)])
     fast = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=True)
     ref = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=False)
+    counted = sample_bins(CFG, history.points, offsets, point_bin, selected, history.counts,
+                          compiled=True)
+    assert torch.equal(counted.points, fast.points) and torch.equal(counted.mask, fast.mask)
     assert torch.equal(fast.mask, ref.mask)
     assert fast.mask.any(-1).sum() >= envs * 3  # some selected bins hold points
     xyz = (history.points + offsets[..., None]).double()
@@ -107,6 +113,11 @@ def test_levelled_history_matches_torch(monkeypatch):
             history = ScanHistory(CFG, envs, max_points=None if compact else 20000)
             history.push(body.expand(envs, -1, -1), valid.expand(envs, -1),
                          cloud.rotation.expand(envs, 3, 3), cloud.position.expand(envs, 3))
+            # Both paths store the kept points first and the sentinel after them.
+            for b in range(envs):
+                count = int(history.counts[b, 0])
+                assert (history.points[b, 0, :, :count] < FAR).all()
+                assert (history.points[b, 0, :, count:] == FAR).all()
             kept = history.points[0, 0][:, history.points[0, 0, 0] < FAR]
             order = kept[0].argsort()  # the kernel keeps order, torch's batched path positions
             stored[path, envs] = (kept[:, order], history.counts.clone())

@@ -11,8 +11,9 @@ Storage is a per-environment ring buffer (a push copies one scan, never the olde
 out coordinate-major [B, T, 3, N] so that the per-tick maths runs on contiguous rows. Points
 are stored truncated to ``r_s + history_margin``: one farther than that from where it was seen
 cannot come within r_s unless the UAV moved more than the margin over the history window.
-Dropped and padding points hold a far-away sentinel position instead of a validity mask, so
-the range test of the projection removes them with no extra per-point work.
+Each stored scan keeps its points first, ``counts`` of them, then a far-away sentinel position
+in the padding: the torch ops need no validity mask (the range test drops the sentinel) and
+the CPU kernels stop at the count.
 """
 
 from __future__ import annotations
@@ -97,8 +98,12 @@ class ScanHistory:
             if self.compact and self.batch_size == 1:
                 self._push_one(levelled[0][:, keep[0]], position[0], scanned, reset)
                 return
-            levelled = levelled.masked_fill_(~keep[:, None, :], FAR)
+            # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
+            first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices
+            levelled = levelled.gather(2, first[:, None, :].expand(-1, 3, -1))
             count = keep.sum(1)
+            padding = torch.arange(levelled.shape[2], device=self.device) >= count[:, None]
+            levelled = levelled.masked_fill_(padding[:, None, :], FAR)
         n = levelled.shape[2]
 
         take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)

@@ -63,8 +63,8 @@ def _atan2_abs(ay, ax):
 
 
 @nb.njit(**JIT)
-def _cells_frame(points, offset, cos_b, sin_b, r2_max, phi_scale, theta_min, theta_scale,
-                 n_elevation, n_azimuth, cell, dist):
+def _cells_frame(points, count, offset, cos_b, sin_b, r2_max, phi_scale, theta_min,
+                 theta_scale, n_elevation, n_azimuth, cell, dist):
     """Eqs. 3-5 per point, vectorised: the cell v * W + u (H * W: dropped) and d.
 
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W with phi_h - psi_0 + pi the angle of (x, y)
@@ -76,7 +76,7 @@ def _cells_frame(points, offset, cos_b, sin_b, r2_max, phi_scale, theta_min, the
     """
     ox, oy, oz = offset[0], offset[1], offset[2]
     dropped = n_elevation * n_azimuth
-    for i in range(points.shape[1]):
+    for i in range(count):
         x = np.float64(points[0, i] + ox)
         y = np.float64(points[1, i] + oy)
         z = np.float64(points[2, i] + oz)
@@ -99,37 +99,40 @@ def _cells_frame(points, offset, cos_b, sin_b, r2_max, phi_scale, theta_min, the
 
 
 @nb.njit(**JIT)
-def _grid_frame(points, offset, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
-    """One frame: per-point cells (vectorised pass), then the min-range scatter of eq. 5 and
-    each point's bin (eq. 7) through the cell -> bin table (a scalar pass, branch-free)."""
-    n = points.shape[1]
+def _grid_frame(points, count, offset, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+    """One frame of ``count`` stored points (the padding after them is never gridded):
+    per-point cells (vectorised pass), then the min-range scatter of eq. 5 and each point's bin
+    (eq. 7) through the cell -> bin table (a scalar pass, branch-free)."""
     n_elevation, n_azimuth = ints[0], ints[1]
-    cell = np.empty(n, np.int64)
-    dist = np.empty(n, np.float32)
-    _cells_frame(points, offset, cos_b, sin_b, consts[0], consts[1], consts[2], consts[3],
-                 n_elevation, n_azimuth, cell, dist)
+    cell = np.empty(count, np.int64)
+    dist = np.empty(count, np.float32)
+    _cells_frame(points, count, offset, cos_b, sin_b, consts[0], consts[1], consts[2],
+                 consts[3], n_elevation, n_azimuth, cell, dist)
     flat = depth.reshape(-1)  # H * W cells plus one that collects the dropped points
-    for i in range(n):
+    for i in range(count):
         c = cell[i]
         flat[c] = min(flat[c], dist[i])
         point_bin[i] = cell_bin[c]
+    point_bin[count:] = cell_bin[-1]
 
 
 @nb.njit(**JIT)
-def _grid_serial(points, offsets, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+def _grid_serial(points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
+                 point_bin):
     for b in range(points.shape[0]):
         for t in range(points.shape[1]):
-            _grid_frame(points[b, t], offsets[b, t], cos_b[b], sin_b[b], consts, ints,
-                        cell_bin, depth[b, t], point_bin[b, t])
+            _grid_frame(points[b, t], counts[b, t], offsets[b, t], cos_b[b], sin_b[b], consts,
+                        ints, cell_bin, depth[b, t], point_bin[b, t])
 
 
 @nb.njit(parallel=True, **JIT)
-def _grid_parallel(points, offsets, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+def _grid_parallel(points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
+                   point_bin):
     n_t = points.shape[1]
     for f in nb.prange(points.shape[0] * n_t):
         b, t = f // n_t, f % n_t
-        _grid_frame(points[b, t], offsets[b, t], cos_b[b], sin_b[b], consts, ints,
-                    cell_bin, depth[b, t], point_bin[b, t])
+        _grid_frame(points[b, t], counts[b, t], offsets[b, t], cos_b[b], sin_b[b], consts,
+                    ints, cell_bin, depth[b, t], point_bin[b, t])
 
 
 _TABLES: dict[PerceptionConfig, tuple[np.ndarray, ...]] = {}
@@ -155,8 +158,20 @@ def _tables(cfg: PerceptionConfig) -> tuple[np.ndarray, ...]:
     return _TABLES[cfg]
 
 
+def _counts(points: Tensor, counts: Tensor | None) -> np.ndarray:
+    """Points to visit per frame [B,T]: the stored counts, or every column."""
+    b, t, _, n = points.shape
+    if counts is None:
+        return np.full((b, t), n, np.int64)
+    return np.minimum(counts.numpy(), n)
+
+
 def grid(
-    cfg: PerceptionConfig, points: Tensor, offsets: Tensor, psi0: Tensor
+    cfg: PerceptionConfig,
+    points: Tensor,
+    offsets: Tensor,
+    psi0: Tensor,
+    counts: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Depth grids [B,T,H,W] and each point's bin [B,T,N] (int32, n_bins for none); the
     arguments and meaning of :func:`dnav_ros.perception.projection.project`."""
@@ -167,22 +182,22 @@ def grid(
     depth = np.full((b, t, h * w + 1), cfg.sensing_radius, np.float32)
     point_bin = np.empty((b, t, n), np.int32)
     run = _grid_parallel if b * t >= _PARALLEL_FRAMES else _grid_serial
-    run(points.numpy(), offsets.float().numpy(), np.cos(beta), np.sin(beta), consts, ints,
-        cell_bin, depth, point_bin)
+    run(points.numpy(), _counts(points, counts), offsets.float().numpy(), np.cos(beta),
+        np.sin(beta), consts, ints, cell_bin, depth, point_bin)
     return torch.from_numpy(depth[..., : h * w].reshape(b, t, h, w)), torch.from_numpy(point_bin)
 
 
 @nb.njit(**JIT)
-def _sample_frame(points, offset, point_bin, rank, out, mask):
+def _sample_frame(points, count, offset, point_bin, rank, out, mask):
     """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
     K for the others): one pass sums each bin's points and lists the members, the second
     ranks only the members."""
     k, s = out.shape[0], out.shape[1]
     ox, oy, oz = offset[0], offset[1], offset[2]
     total = np.zeros((k, 4))  # x, y, z, count
-    member = np.empty(points.shape[1], np.int64)
+    member = np.empty(count, np.int64)
     m = 0
-    for i in range(points.shape[1]):
+    for i in range(count):
         r = rank[point_bin[i]]
         if r < k:
             total[r, 0] += points[0, i] + ox
@@ -232,24 +247,29 @@ def _ranks(selected, n_bins):
 
 
 @nb.njit(**JIT)
-def _sample_serial(points, offsets, point_bin, ranks, out, mask):
+def _sample_serial(points, counts, offsets, point_bin, ranks, out, mask):
     for b in range(points.shape[0]):
         for t in range(points.shape[1]):
-            _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
-                          mask[b, t])
+            _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
+                          out[b, t], mask[b, t])
 
 
 @nb.njit(parallel=True, **JIT)
-def _sample_parallel(points, offsets, point_bin, ranks, out, mask):
+def _sample_parallel(points, counts, offsets, point_bin, ranks, out, mask):
     n_t = points.shape[1]
     for f in nb.prange(points.shape[0] * n_t):
         b, t = f // n_t, f % n_t
-        _sample_frame(points[b, t], offsets[b, t], point_bin[b, t], ranks[b], out[b, t],
-                      mask[b, t])
+        _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
+                      out[b, t], mask[b, t])
 
 
 def sample(
-    cfg: PerceptionConfig, points: Tensor, offsets: Tensor, point_bin: Tensor, selected: Tensor
+    cfg: PerceptionConfig,
+    points: Tensor,
+    offsets: Tensor,
+    point_bin: Tensor,
+    selected: Tensor,
+    counts: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Sampled points [B,T,K,S,3] (shifted levelled axes) and mask [B,T,K,S]; the arguments and
     meaning of :func:`dnav_ros.perception.saliency.sample_bins`."""
@@ -259,7 +279,8 @@ def sample(
     out = np.empty((b, t, k, s, 3), np.float32)
     mask = np.empty((b, t, k, s), np.bool_)
     run = _sample_parallel if b * t >= _PARALLEL_FRAMES else _sample_serial
-    run(points.numpy(), offsets.float().numpy(), point_bin.numpy(), ranks, out, mask)
+    run(points.numpy(), _counts(points, counts), offsets.float().numpy(), point_bin.numpy(),
+        ranks, out, mask)
     return torch.from_numpy(out), torch.from_numpy(mask)
 
 

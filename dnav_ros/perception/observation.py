@@ -50,7 +50,7 @@ def observe(
     """
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
-    proj = project(cfg, history.points, offsets, psi0, compiled)
+    proj = project(cfg, history.points, offsets, psi0, history.counts, compiled)
 
     order = history.order()  # [B,T]: slot of frame k
     b, t = order.shape
@@ -58,7 +58,9 @@ def observe(
     depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
     bins = bin_saliency(cfg, cell_saliency(depth))
     selected = top_bins(cfg, bins, depth[:, 0])
-    samples = sample_bins(cfg, history.points, offsets, proj.point_bin, selected, compiled)
+    samples = sample_bins(
+        cfg, history.points, offsets, proj.point_bin, selected, history.counts, compiled
+    )
     k, s = cfg.top_k, cfg.n_sample
     idx = order[:, :, None, None]
     sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))

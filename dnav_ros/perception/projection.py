@@ -59,6 +59,7 @@ def project(
     points: Tensor,
     offsets: Tensor,
     psi0: Tensor,
+    counts: Tensor | None = None,
     compiled: bool | None = None,
 ) -> Projection:
     """Align every stored scan to the current goal-aligned frame and grid it.
@@ -73,12 +74,14 @@ def project(
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W, so column W/2 looks along psi_0 (at the goal),
     v = floor((theta_v - theta_min) / d_theta). Cell depth = min d of its points, r_s if empty.
 
+    ``counts`` [B,T] (optional): the stored points of each scan, which
+    :class:`~dnav_ros.perception.history.ScanHistory` keeps first; the kernel skips the padding.
     ``compiled`` (default: on CPU tensors) runs the numba kernel of
     :mod:`dnav_ros.perception.kernels` instead of the torch ops below (the reference, and the
     CUDA path).
     """
     if kernels.wanted(points, compiled):
-        return Projection(*kernels.grid(cfg, points, offsets, psi0))
+        return Projection(*kernels.grid(cfg, points, offsets, psi0, counts))
     b, t, _, n = points.shape
     h, w = cfg.n_elevation, cfg.n_azimuth
     r_s = cfg.sensing_radius
