@@ -87,3 +87,33 @@ def test_resume_keeps_the_runs_own_settings(tmp_path):
     assert overridden.timesteps == 200_000 and overridden.stage == "mission"
     fresh = train_config(parser.parse_args(["train", "--run", str(tmp_path)]))
     assert fresh == TrainConfig()  # without --resume the run's file is not read
+
+
+def test_kill_saves_a_resumable_checkpoint(tmp_path):
+    """A run started in the background (SIGINT ignored, as `nohup ... &` leaves it) and
+    stopped with `kill` (SIGTERM) checkpoints the step it reached and exits cleanly."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "dnav_ros.cli", "train", "--run", str(run), "--scenario",
+           "empty", "--envs", "4", "--timesteps", "100000", "--rollouts", "16",
+           "--mini-batches", "4", "--log-seconds", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        for _line in proc.stdout:  # until two progress records: training is under way
+            if (run / PROGRESS).exists() and len((run / PROGRESS).read_text().splitlines()) >= 2:
+                break
+        proc.send_signal(signal.SIGINT)  # ignored, as in a background job
+        os.kill(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert "continue with --resume" in out
+    _, _, _, extra = load_checkpoint(run / CHECKPOINT)
+    assert 0 < extra["step"] < 100000
+    assert (run / AGENT_STATE).exists()

@@ -8,8 +8,12 @@ an skrl agent checkpoint for ``--resume``, and a one-line progress log.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -212,9 +216,32 @@ def train(
         flush=True,
     )
     trainer = SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg)
-    try:
-        trainer.train()
-    finally:
-        agent.save_run()  # also on Ctrl-C / SIGINT: the run stays exportable and resumable
+    with _interruptible():
+        try:
+            trainer.train()
+        except KeyboardInterrupt as stop:
+            print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
+        finally:
+            agent.save_run()  # also on Ctrl-C / kill: the run stays exportable and resumable
     return run / CHECKPOINT
+
+
+def _stop(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[None]:
+    """SIGINT and SIGTERM end training through the checkpointing ``finally``. A job started
+    in the background (``nohup ... &``) inherits SIGINT ignored, and ``kill`` sends SIGTERM:
+    without this both would lose everything since the last wall-clock checkpoint."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
