@@ -243,4 +243,17 @@ def test_varying_cloud_sizes_resize_the_buffer():
     history = ScanHistory(CFG)
     for n in (10, 5000, 20, 20, 20, 3):
         history.push(torch.randn(1, n, 3), None, torch.eye(3)[None], POS[None])
-    assert history.capacity == 20
+    # The 5,000-point scan left the window: the buffer shrank to the largest one in it (+25 %).
+    assert history.capacity == 25
+    assert sorted(history.counts[0].tolist()) == [3, 20, 20]
+
+
+def test_slowly_growing_clouds_do_not_reallocate_every_scan():
+    history = ScanHistory(CFG)
+    capacities = set()  # every reallocation changes the capacity
+    for k in range(40):  # 1 % more points every scan
+        n = int(2000 * 1.01**k)
+        history.push(torch.rand(1, n, 3), None, torch.eye(3)[None], POS[None])
+        capacities.add(history.capacity)
+    assert len(capacities) <= 4
+    assert history.capacity >= n

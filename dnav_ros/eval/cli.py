@@ -21,6 +21,11 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--model", default=None, help="model path or builtin:NAME")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--torch-reference", action="store_true",
+        help="also time the torch implementation of the per-point work (alternating rounds) "
+        "and report speedup_vs_torch",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON line")
     p.set_defaults(func=_bench_perception)
 
@@ -56,7 +61,9 @@ def _bench_perception(args: argparse.Namespace) -> int:
     from dnav_ros.eval.tick_bench import bench_perception
 
     torch.set_num_threads(args.threads)
-    result = bench_perception(args.points, args.ticks, args.warmup, args.model, args.seed)
+    result = bench_perception(
+        args.points, args.ticks, args.warmup, args.model, args.seed, args.torch_reference
+    )
     print_report(result, args.json)
     return 0
 

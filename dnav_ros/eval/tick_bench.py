@@ -54,10 +54,12 @@ def run_ticks(
     ticks: int,
     goal: torch.Tensor,
     on_tick: Callable[[int, Scan, torch.Tensor], None] | None = None,
+    compiled: bool | None = None,
 ) -> TickTimes:
-    """Push one scan and compute one action per tick; time each stage with perf_counter."""
+    """Push one scan and compute one action per tick; time each stage with perf_counter.
+    ``compiled``: the per-point implementation (see ScanHistory; default numba on CPU)."""
     cfg = policy.perception
-    history = ScanHistory(cfg)
+    history = ScanHistory(cfg, compiled=compiled)
     times = TickTimes()
     final = torch.tensor([True])
     zero = torch.zeros(1, 3)
@@ -87,16 +89,38 @@ def summarise(times: TickTimes, warmup: int) -> dict[str, float]:
     return out
 
 
-def bench_perception(points: int, ticks: int, warmup: int, model: str | None, seed: int) -> dict:
+REFERENCE_ROUNDS = 5  # alternating blocks per path when timing the torch reference too
+
+
+def bench_perception(
+    points: int, ticks: int, warmup: int, model: str | None, seed: int, reference: bool = False
+) -> dict:
+    """One JSON-able record of the onboard tick. ``reference`` also times the torch
+    implementation of the per-point work, in rounds alternating with the default path so that
+    drifting machine speed hits both alike, and reports the ratio of the medians."""
     policy, label = open_policy(model)
     goal = torch.tensor([30.0, 0.0, 1.5])
-    times = run_ticks(policy, scan_sequence(points=points, seed=seed), ticks + warmup, goal)
-    return {
+    paths = (None, False) if reference else (None,)
+    rounds = REFERENCE_ROUNDS if reference else 1
+    times = {path: TickTimes() for path in paths}
+    for r in range(rounds):
+        for path in paths:
+            scans = scan_sequence(points=points, seed=seed + r)
+            block = run_ticks(policy, scans, ticks // rounds + warmup, goal, compiled=path)
+            for name in ("data_process_ms", "action_ms", "total_ms"):
+                getattr(times[path], name).extend(getattr(block, name)[warmup:])
+    out = {
         "benchmark": "perception",
         "points": points,
         "frames": policy.perception.history,
         "ticks": ticks,
         "threads": torch.get_num_threads(),
         "model": label,
-        **summarise(times, warmup),
+        **summarise(times[None], 0),
     }
+    if reference:
+        torch_path = summarise(times[False], 0)
+        out.update({f"torch_{k}": v for k, v in torch_path.items()})
+        out["speedup_vs_torch"] = round(torch_path["total_ms_median"] / out["total_ms_median"], 3)
+    return out
+

@@ -33,6 +33,9 @@ class ScanHistory:
     ``points`` [B, T, 3, N], ``positions`` [B, T, 3]; ``head`` [B] is the slot of the newest
     scan. With ``max_points=None`` the point capacity follows the scans (the onboard case:
     clouds of varying size, a batch of one, compacted to the points that can matter).
+    ``compiled`` picks the implementation of the per-point work in ``push`` and, by default,
+    in :func:`~dnav_ros.perception.observation.observe`: the numba kernels (True), the torch
+    ops (False), or the kernels exactly on CPU (None).
     """
 
     def __init__(
@@ -41,8 +44,10 @@ class ScanHistory:
         batch_size: int = 1,
         max_points: int | None = None,
         device: torch.device | str = "cpu",
+        compiled: bool | None = None,
     ) -> None:
         self.cfg = cfg
+        self.compiled = compiled  # per-point work in numba kernels (default: on CPU)
         self.batch_size = batch_size
         self.device = torch.device(device)
         self.compact = max_points is None
@@ -84,7 +89,7 @@ class ScanHistory:
         copies of this scan (a new episode starts with zero temporal difference, not with the
         last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
         """
-        if kernels.wanted(points_body, None):
+        if kernels.wanted(points_body, self.compiled):
             levelled, count = kernels.level(points_body, valid, rotation, self._keep_radius, FAR)
             if self.compact and self.batch_size == 1:  # the kernel put the kept points first
                 self._push_one(levelled[0, :, : int(count[0])], position[0], scanned, reset)
@@ -162,9 +167,11 @@ class ScanHistory:
         Grown or shrunk as clouds change, so one huge cloud slows perception only while it is
         part of the history.
         """
-        # Shrink only past 20 % slack: reallocating on every scan would cost more than it saves.
-        if needed <= self.capacity and needed * 5 >= self.capacity * 4:
+        # Hysteresis: grow with 25 % headroom and shrink only below half full, so clouds that
+        # grow a little every scan (a wall coming into range) do not reallocate every tick.
+        if needed <= self.capacity and 2 * needed >= self.capacity:
             return
+        needed += needed // 4
         shared = min(needed, self.capacity)
         points = torch.full(
             (self.batch_size, self.cfg.history, 3, needed), FAR, device=self.device

@@ -7,9 +7,9 @@ perception tests run on both, and ``test_perception_kernels`` compares them poin
 On a CPU the torch version is bound by per-op dispatch and by a dozen passes over the points
 (about 2 ms of an onboard tick here); the kernels need about 0.6 ms.
 
-Cell indices come from a branch-free polynomial atan2 (error 1e-9 rad) in float64, so the
-point loop vectorises; torch decides cells with float32 atan2/asin. The two paths can
-therefore differ for a point within ~1e-6 rad of a cell edge, and only there.
+Cell indices come from a branch-free polynomial atan2 in float32, so the point loop vectorises
+(8 lanes); torch decides cells with its own float32 atan2/asin. The two paths can therefore
+differ for a point within ~1e-6 rad of a cell edge, and only there.
 """
 
 from __future__ import annotations
@@ -41,31 +41,35 @@ def wanted(points: Tensor, compiled: bool | None) -> bool:
     return points.device.type == "cpu" if compiled is None else compiled
 
 
-# atan(a) = a * P(a^2) on [0, 1], least squares on Chebyshev nodes: max error 1e-9 rad.
-_ATAN = (
+# atan(a) = a * P(a^2) on [0, 1], least squares on Chebyshev nodes: max error 1e-9 rad in float64,
+# float32 rounding (~1e-7 rad) in the float32 loop below.
+_ATAN = tuple(np.float32(c) for c in (
     0.9999999841273958, -0.33333194735780913, 0.19996625981582908, -0.14248418055929127,
     0.10882235116624223, -0.08222721954404717, 0.055144646947767134, -0.028581811716049312,
     0.009606519305872476, -0.0015164396580299548,
-)
+))
+_F0, _PI, _TWO_PI, _HALF_PI = (np.float32(v) for v in (0.0, math.pi, 2 * math.pi, math.pi / 2))
+_TOLERANCE = np.float32(EDGE_TOLERANCE)
 
 
 @nb.njit(**JIT)
 def _atan2_abs(ay, ax):
-    """atan2(ay, ax) for ay, ax >= 0, in [0, pi/2]: branch-free so the point loop vectorises."""
-    a = min(ay, ax) / max(max(ay, ax), 1e-300)
+    """atan2(ay, ax) for float32 ay, ax >= 0, in [0, pi/2]: branch-free so the point loop
+    vectorises (8 lanes of float32)."""
+    a = min(ay, ax) / max(max(ay, ax), np.float32(1e-30))
     s = a * a
     c = _ATAN
     p = c[9]
     for k in range(8, -1, -1):
         p = p * s + c[k]
     r = a * p
-    return 0.5 * math.pi - r if ay > ax else r
+    return _HALF_PI - r if ay > ax else r
 
 
 @nb.njit(**JIT)
 def _cells_frame(points, count, offset, cos_b, sin_b, r2_max, phi_scale, theta_min,
                  theta_scale, n_elevation, n_azimuth, cell, dist):
-    """Eqs. 3-5 per point, vectorised: the cell v * W + u (H * W: dropped) and d.
+    """Eqs. 3-5 per point, vectorised float32: the cell v * W + u (H * W: dropped) and d.
 
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W with phi_h - psi_0 + pi the angle of (x, y)
     rotated by beta = pi - psi_0; v = floor((theta_v - theta_min) / d_theta) with theta_v from
@@ -77,25 +81,25 @@ def _cells_frame(points, count, offset, cos_b, sin_b, r2_max, phi_scale, theta_m
     ox, oy, oz = offset[0], offset[1], offset[2]
     dropped = n_elevation * n_azimuth
     for i in range(count):
-        x = np.float64(points[0, i] + ox)
-        y = np.float64(points[1, i] + oy)
-        z = np.float64(points[2, i] + oz)
+        x = points[0, i] + ox
+        y = points[1, i] + oy
+        z = points[2, i] + oz
         rho2 = x * x + y * y
         range2 = rho2 + z * z
-        origin = rho2 == 0.0  # atan2(0, 0) = 0: phi_h = 0, the direction (cos, sin)(beta)
+        origin = rho2 == _F0  # atan2(0, 0) = 0: phi_h = 0, the direction (cos, sin)(beta)
         xr = cos_b if origin else cos_b * x - sin_b * y
         yr = sin_b if origin else sin_b * x + cos_b * y
         alpha = _atan2_abs(abs(yr), abs(xr))
-        alpha = math.pi - alpha if xr < 0.0 else alpha
-        alpha = 2.0 * math.pi - alpha if yr < 0.0 else alpha  # [0, 2 pi]
-        u = int((alpha + EDGE_TOLERANCE) * phi_scale)
+        alpha = _PI - alpha if xr < _F0 else alpha
+        alpha = _TWO_PI - alpha if yr < _F0 else alpha  # [0, 2 pi]
+        u = np.int32((alpha + _TOLERANCE) * phi_scale)
         u = u - n_azimuth if u >= n_azimuth else u
-        theta = _atan2_abs(abs(z), math.sqrt(rho2))
-        theta = -theta if z < 0.0 else theta
-        v = math.floor((theta - theta_min + EDGE_TOLERANCE) * theta_scale)
+        theta = _atan2_abs(abs(z), np.sqrt(rho2))
+        theta = -theta if z < _F0 else theta
+        v = np.int32(np.floor((theta - theta_min + _TOLERANCE) * theta_scale))
         keep = (range2 <= r2_max) & (v >= 0) & (v < n_elevation)
         cell[i] = v * n_azimuth + u if keep else dropped
-        dist[i] = math.sqrt(range2)
+        dist[i] = np.sqrt(range2)
 
 
 @nb.njit(**JIT)
@@ -104,7 +108,7 @@ def _grid_frame(points, count, offset, cos_b, sin_b, consts, ints, cell_bin, dep
     per-point cells (vectorised pass), then the min-range scatter of eq. 5 and each point's bin
     (eq. 7) through the cell -> bin table (a scalar pass, branch-free)."""
     n_elevation, n_azimuth = ints[0], ints[1]
-    cell = np.empty(count, np.int64)
+    cell = np.empty(count, np.int32)
     dist = np.empty(count, np.float32)
     _cells_frame(points, count, offset, cos_b, sin_b, consts[0], consts[1], consts[2],
                  consts[3], n_elevation, n_azimuth, cell, dist)
@@ -148,9 +152,10 @@ def _tables(cfg: PerceptionConfig) -> tuple[np.ndarray, ...]:
                 1.0 / cfg.azimuth_step,
                 math.radians(cfg.elevation_min_deg),
                 1.0 / cfg.elevation_step,
-            ]
+            ],
+            dtype=np.float32,
         )
-        ints = np.array([cfg.n_elevation, cfg.n_azimuth], dtype=np.int64)
+        ints = np.array([cfg.n_elevation, cfg.n_azimuth], dtype=np.int32)
         v, u = np.divmod(np.arange(cfg.n_elevation * cfg.n_azimuth), cfg.n_azimuth)
         cell_bin = (v // cfg.bin_elevation_cells) * cfg.n_bins_azimuth + u // cfg.bin_azimuth_cells
         cell_bin = np.append(cell_bin, cfg.n_bins).astype(np.int32)
@@ -178,12 +183,13 @@ def grid(
     b, t, _, n = points.shape
     h, w = cfg.n_elevation, cfg.n_azimuth
     consts, ints, cell_bin = _tables(cfg)
-    beta = math.pi - psi0.double().numpy()
+    beta = math.pi - psi0.double().numpy()  # float64 trigonometry, float32 per point
     depth = np.full((b, t, h * w + 1), cfg.sensing_radius, np.float32)
     point_bin = np.empty((b, t, n), np.int32)
     run = _grid_parallel if b * t >= _PARALLEL_FRAMES else _grid_serial
-    run(points.numpy(), _counts(points, counts), offsets.float().numpy(), np.cos(beta),
-        np.sin(beta), consts, ints, cell_bin, depth, point_bin)
+    run(points.numpy(), _counts(points, counts), offsets.float().numpy(),
+        np.cos(beta).astype(np.float32), np.sin(beta).astype(np.float32), consts, ints, cell_bin,
+        depth, point_bin)
     return torch.from_numpy(depth[..., : h * w].reshape(b, t, h, w)), torch.from_numpy(point_bin)
 
 
@@ -296,7 +302,7 @@ def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
         z = rotation[2, 0] * px + rotation[2, 1] * py + rotation[2, 2] * pz
         # NaN fails the comparison, inf exceeds the radius: both are dropped. Branch-free
         # compaction: every point is written at n, n advances only past the kept ones.
-        keep = valid[i] and x * x + y * y + z * z <= keep_radius2
+        keep = valid[i] & (x * x + y * y + z * z <= keep_radius2)
         out[0, n], out[1, n], out[2, n] = x, y, z
         n += keep
     out[:, n:] = far

@@ -46,8 +46,10 @@ def observe(
 
     Frames are processed in ring-buffer order; only the small per-frame results (grids and
     sampled points) are put in time order, so no stored point is copied per tick. ``compiled``
-    picks the per-point implementation (default: the numba kernels on CPU, torch elsewhere).
+    picks the per-point implementation (default: the history's choice, i.e. the numba kernels
+    on CPU and torch elsewhere).
     """
+    compiled = history.compiled if compiled is None else compiled
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
     proj = project(cfg, history.points, offsets, psi0, history.counts, compiled)
