@@ -64,6 +64,13 @@ class ScanHistory:
     def capacity(self) -> int:
         return self.points.shape[3]
 
+    def stored(self) -> Tensor:
+        """The point buffer [B,T,3,N'] without the columns no scan uses (the resize headroom of
+        a compact history); a view, so free."""
+        if not self.compact:
+            return self.points
+        return self.points[..., : int(self.counts.max())]
+
     def order(self) -> Tensor:
         """Slot of frame k for k = 0 (current), 1, ..., T-1: [B, T]."""
         return (self.head[:, None] - self._frames[None, :]) % self.cfg.history
@@ -101,7 +108,9 @@ class ScanHistory:
             if valid is not None:
                 keep &= valid
             if self.compact and self.batch_size == 1:
-                self._push_one(levelled[0][:, keep[0]], position[0], scanned, reset)
+                # index_select on a 2-D tensor: ~20x faster than a boolean mask on CPU.
+                kept = levelled[0].index_select(1, keep[0].nonzero().squeeze(1))
+                self._push_one(kept, position[0], scanned, reset)
                 return
             # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
             first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices

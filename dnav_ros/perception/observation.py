@@ -7,6 +7,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.frames import reference_yaw, rotate_z, yaw_matrix
 from dnav_ros.perception.history import ScanHistory
@@ -52,7 +53,10 @@ def observe(
     compiled = history.compiled if compiled is None else compiled
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
-    proj = project(cfg, history.points, offsets, psi0, history.counts, compiled)
+    # The kernels stop at each scan's count and want the contiguous buffer; torch ops would
+    # pay for every padding column.
+    points = history.points if kernels.wanted(history.points, compiled) else history.stored()
+    proj = project(cfg, points, offsets, psi0, history.counts, compiled)
 
     order = history.order()  # [B,T]: slot of frame k
     b, t = order.shape
@@ -61,7 +65,7 @@ def observe(
     bins = bin_saliency(cfg, cell_saliency(depth))
     selected = top_bins(cfg, bins, depth[:, 0])
     samples = sample_bins(
-        cfg, history.points, offsets, proj.point_bin, selected, history.counts, compiled
+        cfg, points, offsets, proj.point_bin, selected, history.counts, compiled
     )
     k, s = cfg.top_k, cfg.n_sample
     idx = order[:, :, None, None]

@@ -87,7 +87,8 @@ def sample_bins(
     b, t, _, n = points.shape
     k, s = cfg.top_k, cfg.n_sample
     flat_xyz = (points + offsets[..., None]).reshape(b * t, 3, n)
-    range2 = flat_xyz.square().sum(1, keepdim=True)  # [BT,1,N]
+    x, y, z = flat_xyz.unbind(1)
+    range2 = torch.addcmul(torch.addcmul(x * x, y, y), z, z)[:, None]  # [BT,1,N], no reduction
     # Rank of each bin among the selected ones (K for the rest), looked up per point.
     rank = torch.full((b, cfg.n_bins + 1), k, dtype=points.dtype, device=points.device)
     arange_k = torch.arange(k, dtype=points.dtype, device=points.device)
