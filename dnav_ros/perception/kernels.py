@@ -103,13 +103,13 @@ def _cells_frame(points, count, offset, cos_b, sin_b, r2_max, phi_scale, theta_m
 
 
 @nb.njit(**JIT)
-def _grid_frame(points, count, offset, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin):
+def _grid_frame(points, count, offset, cos_b, sin_b, consts, ints, cell_bin, depth, point_bin,
+                cell, dist):
     """One frame of ``count`` stored points (the padding after them is never gridded):
     per-point cells (vectorised pass), then the min-range scatter of eq. 5 and each point's bin
-    (eq. 7) through the cell -> bin table (a scalar pass, branch-free)."""
+    (eq. 7) through the cell -> bin table (a scalar pass, branch-free). ``cell`` and ``dist``
+    are scratch of at least ``count`` entries."""
     n_elevation, n_azimuth = ints[0], ints[1]
-    cell = np.empty(count, np.int32)
-    dist = np.empty(count, np.float32)
     _cells_frame(points, count, offset, cos_b, sin_b, consts[0], consts[1], consts[2],
                  consts[3], n_elevation, n_azimuth, cell, dist)
     flat = depth.reshape(-1)  # H * W cells plus one that collects the dropped points
@@ -121,22 +121,26 @@ def _grid_frame(points, count, offset, cos_b, sin_b, consts, ints, cell_bin, dep
 
 
 @nb.njit(**JIT)
-def _grid_serial(points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
+def _grid_frames(lo, hi, points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
                  point_bin):
-    for b in range(points.shape[0]):
-        for t in range(points.shape[1]):
-            _grid_frame(points[b, t], counts[b, t], offsets[b, t], cos_b[b], sin_b[b], consts,
-                        ints, cell_bin, depth[b, t], point_bin[b, t])
+    """Frames lo..hi-1 of the flattened B x T, with one scratch allocation for all of them
+    (numba's allocator costs about a microsecond, as much as gridding 200 points)."""
+    n_t = points.shape[1]
+    cell = np.empty(points.shape[3], np.int32)
+    dist = np.empty(points.shape[3], np.float32)
+    for f in range(lo, hi):
+        b, t = f // n_t, f % n_t
+        _grid_frame(points[b, t], counts[b, t], offsets[b, t], cos_b[b], sin_b[b], consts,
+                    ints, cell_bin, depth[b, t], point_bin[b, t], cell, dist)
 
 
 @nb.njit(parallel=True, **JIT)
-def _grid_parallel(points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
+def _grid_parallel(chunks, points, counts, offsets, cos_b, sin_b, consts, ints, cell_bin, depth,
                    point_bin):
-    n_t = points.shape[1]
-    for f in nb.prange(points.shape[0] * n_t):
-        b, t = f // n_t, f % n_t
-        _grid_frame(points[b, t], counts[b, t], offsets[b, t], cos_b[b], sin_b[b], consts,
-                    ints, cell_bin, depth[b, t], point_bin[b, t])
+    frames = points.shape[0] * points.shape[1]
+    for c in nb.prange(chunks):
+        _grid_frames(c * frames // chunks, (c + 1) * frames // chunks, points, counts, offsets,
+                     cos_b, sin_b, consts, ints, cell_bin, depth, point_bin)
 
 
 _TABLES: dict[PerceptionConfig, tuple[np.ndarray, ...]] = {}
@@ -171,6 +175,15 @@ def _counts(points: Tensor, counts: Tensor | None) -> np.ndarray:
     return np.minimum(counts.numpy(), n)
 
 
+def _launch(frames_kernel, parallel_kernel, frames: int, args: tuple) -> None:
+    """Small batches (the onboard B = 1) in the calling thread; larger ones in one chunk of
+    frames per numba thread."""
+    if frames < _PARALLEL_FRAMES or nb.get_num_threads() == 1:
+        frames_kernel(0, frames, *args)
+    else:
+        parallel_kernel(min(nb.get_num_threads(), frames), *args)
+
+
 def grid(
     cfg: PerceptionConfig,
     points: Tensor,
@@ -186,22 +199,22 @@ def grid(
     beta = math.pi - psi0.double().numpy()  # float64 trigonometry, float32 per point
     depth = np.full((b, t, h * w + 1), cfg.sensing_radius, np.float32)
     point_bin = np.empty((b, t, n), np.int32)
-    run = _grid_parallel if b * t >= _PARALLEL_FRAMES else _grid_serial
-    run(points.numpy(), _counts(points, counts), offsets.float().numpy(),
-        np.cos(beta).astype(np.float32), np.sin(beta).astype(np.float32), consts, ints, cell_bin,
-        depth, point_bin)
+    args = (points.numpy(), _counts(points, counts), offsets.float().numpy(),
+            np.cos(beta).astype(np.float32), np.sin(beta).astype(np.float32), consts, ints,
+            cell_bin, depth, point_bin)
+    _launch(_grid_frames, _grid_parallel, b * t, args)
     return torch.from_numpy(depth[..., : h * w].reshape(b, t, h, w)), torch.from_numpy(point_bin)
 
 
 @nb.njit(**JIT)
-def _sample_frame(points, count, offset, point_bin, rank, out, mask):
+def _sample_frame(points, count, offset, point_bin, rank, out, mask, total, member, best_d,
+                  best_i):
     """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
     K for the others): one pass sums each bin's points and lists the members, the second
-    ranks only the members."""
+    ranks only the members. total [K,4], member [>= count], best_d/best_i [K,S]: scratch."""
     k, s = out.shape[0], out.shape[1]
     ox, oy, oz = offset[0], offset[1], offset[2]
-    total = np.zeros((k, 4))  # x, y, z, count
-    member = np.empty(count, np.int64)
+    total[:] = 0.0  # x, y, z, count
     m = 0
     for i in range(count):
         r = rank[point_bin[i]]
@@ -214,8 +227,8 @@ def _sample_frame(points, count, offset, point_bin, rank, out, mask):
             m += 1
     for r in range(k):
         total[r, :3] /= max(total[r, 3], 1.0)
-    best_d = np.full((k, s), np.inf)
-    best_i = np.zeros((k, s), np.int64)
+    best_d[:] = np.inf
+    best_i[:] = 0
     for j in range(m):
         i = member[j]
         r = rank[point_bin[i]]
@@ -253,20 +266,23 @@ def _ranks(selected, n_bins):
 
 
 @nb.njit(**JIT)
-def _sample_serial(points, counts, offsets, point_bin, ranks, out, mask):
-    for b in range(points.shape[0]):
-        for t in range(points.shape[1]):
-            _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
-                          out[b, t], mask[b, t])
+def _sample_frames(lo, hi, points, counts, offsets, point_bin, ranks, out, mask):
+    """Frames lo..hi-1 of the flattened B x T, with one scratch allocation for all of them."""
+    n_t, k, s = points.shape[1], out.shape[2], out.shape[3]
+    total, member = np.empty((k, 4)), np.empty(points.shape[3], np.int64)
+    best_d, best_i = np.empty((k, s)), np.empty((k, s), np.int64)
+    for f in range(lo, hi):
+        b, t = f // n_t, f % n_t
+        _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
+                      out[b, t], mask[b, t], total, member, best_d, best_i)
 
 
 @nb.njit(parallel=True, **JIT)
-def _sample_parallel(points, counts, offsets, point_bin, ranks, out, mask):
-    n_t = points.shape[1]
-    for f in nb.prange(points.shape[0] * n_t):
-        b, t = f // n_t, f % n_t
-        _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
-                      out[b, t], mask[b, t])
+def _sample_parallel(chunks, points, counts, offsets, point_bin, ranks, out, mask):
+    frames = points.shape[0] * points.shape[1]
+    for c in nb.prange(chunks):
+        _sample_frames(c * frames // chunks, (c + 1) * frames // chunks, points, counts, offsets,
+                       point_bin, ranks, out, mask)
 
 
 def sample(
@@ -284,9 +300,9 @@ def sample(
     ranks = _ranks(selected.numpy(), cfg.n_bins)
     out = np.empty((b, t, k, s, 3), np.float32)
     mask = np.empty((b, t, k, s), np.bool_)
-    run = _sample_parallel if b * t >= _PARALLEL_FRAMES else _sample_serial
-    run(points.numpy(), _counts(points, counts), offsets.float().numpy(), point_bin.numpy(),
-        ranks, out, mask)
+    args = (points.numpy(), _counts(points, counts), offsets.float().numpy(), point_bin.numpy(),
+            ranks, out, mask)
+    _launch(_sample_frames, _sample_parallel, b * t, args)
     return torch.from_numpy(out), torch.from_numpy(mask)
 
 
@@ -310,9 +326,17 @@ def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
 
 
 @nb.njit(**JIT)
-def _level(points_body, valid, rotation, keep_radius2, far, out, counts):
-    for b in range(points_body.shape[0]):
+def _level_frames(lo, hi, points_body, valid, rotation, keep_radius2, far, out, counts):
+    for b in range(lo, hi):
         counts[b] = _level_frame(points_body[b], valid[b], rotation[b], keep_radius2, far, out[b])
+
+
+@nb.njit(parallel=True, **JIT)
+def _level_parallel(chunks, points_body, valid, rotation, keep_radius2, far, out, counts):
+    n = points_body.shape[0]
+    for c in nb.prange(chunks):
+        _level_frames(c * n // chunks, (c + 1) * n // chunks, points_body, valid, rotation,
+                      keep_radius2, far, out, counts)
 
 
 def level(
@@ -325,6 +349,7 @@ def level(
         valid = torch.ones(b, n, dtype=torch.bool)
     out = np.empty((b, 3, n), np.float32)
     counts = np.empty(b, np.int64)
-    _level(points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
-           keep_radius**2, far, out, counts)
+    args = (points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
+            keep_radius**2, far, out, counts)
+    _launch(_level_frames, _level_parallel, b, args)
     return torch.from_numpy(out), torch.from_numpy(counts)
