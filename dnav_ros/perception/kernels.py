@@ -210,21 +210,24 @@ def grid(
 def _sample_frame(points, count, offset, point_bin, rank, out, mask, total, member, best_d,
                   best_i):
     """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
-    K for the others): one pass sums each bin's points and lists the members, the second
-    ranks only the members. total [K,4], member [>= count], best_d/best_i [K,S]: scratch."""
+    K for the others): one pass over the points lists the members, the next ones sum and rank
+    only those. total [K,4], member [>= count], best_d/best_i [K,S]: scratch."""
     k, s = out.shape[0], out.shape[1]
     ox, oy, oz = offset[0], offset[1], offset[2]
-    total[:] = 0.0  # x, y, z, count
+    # Members first, by branch-free compaction (membership is as random as the scan pattern,
+    # so a branch per point would mispredict often), then their sums.
     m = 0
     for i in range(count):
+        member[m] = i
+        m += rank[point_bin[i]] < k
+    total[:] = 0.0  # x, y, z, count
+    for j in range(m):
+        i = member[j]
         r = rank[point_bin[i]]
-        if r < k:
-            total[r, 0] += points[0, i] + ox
-            total[r, 1] += points[1, i] + oy
-            total[r, 2] += points[2, i] + oz
-            total[r, 3] += 1.0
-            member[m] = i
-            m += 1
+        total[r, 0] += points[0, i] + ox
+        total[r, 1] += points[1, i] + oy
+        total[r, 2] += points[2, i] + oz
+        total[r, 3] += 1.0
     for r in range(k):
         total[r, :3] /= max(total[r, 3], 1.0)
     best_d[:] = np.inf
