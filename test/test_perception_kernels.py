@@ -14,7 +14,7 @@ import torch
 
 from dnav_ros.eval.scan_sequence import scan_sequence
 from dnav_ros.perception import PerceptionConfig, ScanHistory, kernels
-from dnav_ros.perception.frames import reference_yaw
+from dnav_ros.perception.frames import reference_yaw, yaw_matrix
 from dnav_ros.perception.history import FAR
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import sample_bins
@@ -126,3 +126,36 @@ def test_levelled_history_matches_torch(monkeypatch):
         assert torch.equal(fast[1], ref[1])
         assert 0 < int(fast[1][0, 0]) < len(body) * 0.9
         assert torch.allclose(fast[0], ref[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("history", [1, 3, 6])
+def test_saliency_and_top_k_match_torch(history):
+    """Eqs. 6-7 and the Top-K choice, including the all-ties case of a static scene."""
+    from dnav_ros.perception.saliency import bin_saliency, cell_saliency, top_bins
+
+    cfg = PerceptionConfig(history=history)
+    gen = torch.Generator().manual_seed(history)
+    depth_slots = (torch.rand(5, history, 6, 36, generator=gen) * 5.0).clamp(max=5.0)
+    depth_slots[0] = depth_slots[0, :1]  # env 0: a static scene, S = 0 everywhere
+    depth_slots[1] = 5.0  # env 1: nothing in range either
+    order = torch.stack([torch.roll(torch.arange(history), -j) for j in range(5)])
+    depth, bins, selected = kernels.saliency(cfg, depth_slots, order)
+    ref_depth = depth_slots.gather(1, order[:, :, None, None].expand(-1, -1, 6, 36))
+    ref_bins = bin_saliency(cfg, cell_saliency(ref_depth))
+    assert torch.equal(depth, ref_depth)
+    assert torch.allclose(bins, ref_bins, atol=1e-6)
+    assert torch.equal(selected, top_bins(cfg, ref_bins, ref_depth[:, 0]))
+
+
+def test_goal_frame_matches_torch():
+    gen = torch.Generator().manual_seed(0)
+    points = torch.randn(2, 3, 3, 16, 3, generator=gen)
+    mask = torch.rand(2, 3, 3, 16, generator=gen) > 0.3
+    order = torch.tensor([[2, 1, 0], [0, 2, 1]])
+    psi0 = torch.tensor([0.7, -2.9])
+    out, out_mask = kernels.goal_frame(points, mask, order, psi0)
+    idx = order[:, :, None, None]
+    ref = points.gather(1, idx[..., None].expand(2, 3, 3, 16, 3)).transpose(1, 2)
+    ref = torch.bmm(ref.reshape(2, -1, 3), yaw_matrix(psi0)).reshape(2, 3, 3, 16, 3)
+    assert torch.allclose(out, ref, atol=1e-5)
+    assert torch.equal(out_mask, mask.gather(1, idx.expand(2, 3, 3, 16)).transpose(1, 2))

@@ -356,3 +356,89 @@ def level(
             keep_radius**2, far, out, counts)
     _launch(_level_frames, _level_parallel, b, args)
     return torch.from_numpy(out), torch.from_numpy(counts)
+
+
+@nb.njit(**JIT)
+def _saliency(depth_slots, order, bin_rows, bin_cols, top_k, r_s, depth, bins, selected):
+    """Eqs. 6-7 and the Top-K choice of :func:`~dnav_ros.perception.saliency.top_bins` for
+    each env: the grids in time order, S = sum_k |D_k - D_k+1| per cell, its max per bin, and
+    the K bins of highest S (ties to the nearest return, then the lowest index)."""
+    n_b, n_t, n_h, n_w = depth_slots.shape
+    n_be, n_ba = bins.shape[1], bins.shape[2]
+    score = np.empty(n_be * n_ba, np.float32)
+    for b in range(n_b):
+        for k in range(n_t):
+            depth[b, k] = depth_slots[b, order[b, k]]
+        bins[b] = 0.0  # S >= 0, so 0 is the identity of the max (and S = 0 for one frame)
+        for v in range(n_h):
+            for u in range(n_w):
+                sal = np.float32(0.0)
+                for k in range(n_t - 1):
+                    sal += abs(depth[b, k, v, u] - depth[b, k + 1, v, u])
+                n, m = v // bin_rows, u // bin_cols
+                bins[b, n, m] = max(bins[b, n, m], sal)
+        for n in range(n_be):
+            for m in range(n_ba):
+                nearest = depth[b, 0, n * bin_rows, m * bin_cols]
+                for v in range(n * bin_rows, (n + 1) * bin_rows):
+                    for u in range(m * bin_cols, (m + 1) * bin_cols):
+                        nearest = min(nearest, depth[b, 0, v, u])
+                index = n * n_ba + m
+                # The float32 expression of top_bins, so equal saliencies break ties alike.
+                nearness = np.float32(1.0) - nearest / r_s
+                score[index] = (bins[b, n, m] + np.float32(1e-4) * nearness) - np.float32(
+                    1e-7
+                ) * np.float32(index)
+        for r in range(top_k):
+            best = 0
+            for j in range(1, score.shape[0]):
+                if score[j] > score[best]:
+                    best = j
+            selected[b, r] = best
+            score[best] = -np.inf
+
+
+def saliency(
+    cfg: PerceptionConfig, depth_slots: Tensor, order: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Time-ordered depth [B,T,H,W], bin saliency [B,H/dv,W/du] and the Top-K bins [B,K]: the
+    results of cell_saliency, bin_saliency and top_bins in one pass over the small grids."""
+    b, t, h, w = depth_slots.shape
+    depth = np.empty((b, t, h, w), np.float32)
+    bins = np.empty((b, cfg.n_bins_elevation, cfg.n_bins_azimuth), np.float32)
+    selected = np.empty((b, cfg.top_k), np.int64)
+    _saliency(depth_slots.numpy(), order.numpy(), cfg.bin_elevation_cells, cfg.bin_azimuth_cells,
+              cfg.top_k, np.float32(cfg.sensing_radius), depth, bins, selected)
+    return torch.from_numpy(depth), torch.from_numpy(bins), torch.from_numpy(selected)
+
+
+@nb.njit(**JIT)
+def _goal_frame(points, mask, order, cos_psi, sin_psi, out, out_mask):
+    """Slot-ordered samples [B,T,K,S,3] -> time-ordered [B,K,T,S,3] in the goal-aligned frame
+    (eq. 2's R_z(-psi_0)), masks likewise."""
+    n_b, n_t, n_k, n_s = mask.shape
+    for b in range(n_b):
+        c, s = cos_psi[b], sin_psi[b]
+        for k in range(n_t):
+            slot = order[b, k]
+            for r in range(n_k):
+                for q in range(n_s):
+                    x, y = points[b, slot, r, q, 0], points[b, slot, r, q, 1]
+                    out[b, r, k, q, 0] = c * x + s * y
+                    out[b, r, k, q, 1] = c * y - s * x
+                    out[b, r, k, q, 2] = points[b, slot, r, q, 2]
+                    out_mask[b, r, k, q] = mask[b, slot, r, q]
+
+
+def goal_frame(
+    points: Tensor, mask: Tensor, order: Tensor, psi0: Tensor
+) -> tuple[Tensor, Tensor]:
+    """What observe does with the sampled points of sample_bins: frames into time order, points
+    into the goal-aligned frame; [B,K,T,S,3] and [B,K,T,S]."""
+    b, t, k, s = mask.shape
+    out = np.empty((b, k, t, s, 3), np.float32)
+    out_mask = np.empty((b, k, t, s), np.bool_)
+    angle = psi0.double().numpy()
+    _goal_frame(points.numpy(), mask.numpy(), order.numpy(), np.cos(angle).astype(np.float32),
+                np.sin(angle).astype(np.float32), out, out_mask)
+    return torch.from_numpy(out), torch.from_numpy(out_mask)
