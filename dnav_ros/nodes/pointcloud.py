@@ -90,7 +90,8 @@ def read_xyz(msg: PointCloud2) -> np.ndarray:
         # The usual case: one strided byte copy of the 12 xyz bytes of each point (~10x faster
         # than structured-field access on packed, unaligned layouts).
         raw = np.lib.stride_tricks.as_strided(data[x.offset :], shape=(n, 12), strides=(step, 1))
-        xyz = np.ascontiguousarray(raw).view(order + "f4").reshape(n, 3).astype(np.float32)
+        xyz = np.ascontiguousarray(raw).view(order + "f4").reshape(n, 3)
+        xyz = xyz.astype(np.float32, copy=False)  # a copy only to swap big-endian bytes
     else:
         points = np.frombuffer(data[: n * step].tobytes(), dtype)
         xyz = np.stack([points["x"], points["y"], points["z"]], axis=1).astype(np.float32)
