@@ -219,3 +219,14 @@ def test_config_defaults_are_one_source():
     assert cfg.rate_hz == 20.0 and cfg.stale_timeout == 0.3
     for f in dataclasses.fields(NavigatorConfig):
         assert f.metadata["doc"], f"{f.name} has no description"
+
+
+def test_warm_up_touches_no_navigation_state(policy):
+    """The start-up warm-up (kernel compilation, TorchScript passes) runs on its own scans:
+    the core still has no cloud and holds still for that reason."""
+    core = make_core(policy)
+    assert core.warm_up() > 0
+    assert int(core.history.filled.sum()) == 0 and core.cloud_received is None
+    core.set_targets(np.array([[5.0, 0.0, 1.0]]), "")
+    core.on_odom(0.0, 0.0, "camera_init", np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3))
+    assert core.tick(0.01).state == "no_cloud"

@@ -186,6 +186,24 @@ class NavigatorCore:
         self.reached = False
         self.push_ms = 0.0
 
+    def warm_up(self, ticks: int = 3) -> float:
+        """Run perception and policy on a synthetic scan with a throwaway history, so that the
+        first real tick does not pay for compiling the numba kernels (seconds on first use,
+        cached on disk after that) or TorchScript's first optimisation passes. Returns the
+        seconds it took."""
+        start = time.perf_counter()
+        history = ScanHistory(self.pcfg)
+        ring = torch.linspace(0.0, 2.0 * math.pi, 512)
+        scan = torch.stack((3 * torch.cos(ring), 3 * torch.sin(ring), 0.5 * torch.sin(5 * ring)), 1)
+        zero = torch.zeros(1, 3)
+        with torch.inference_mode():
+            for _ in range(ticks):
+                history.push(scan[None], None, torch.eye(3)[None], zero)
+                obs = observe(self.pcfg, history, zero, zero, zero, torch.tensor([[10.0, 0, 0]]),
+                              torch.tensor([True]))
+                self.policy.act(obs)
+        return time.perf_counter() - start
+
     # ------------------------------------------------------------------------------ inputs
     def reset_inputs(self) -> None:
         """Forget all sensor state (a clock jump back: bag loop, simulator restart)."""

@@ -67,6 +67,7 @@ class NavigatorNode(Node):
         self.get_logger().info(
             f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
         )
+        self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
 
     # ------------------------------------------------------------------------ helpers
     def _now(self) -> float:
