@@ -96,57 +96,72 @@ class ScanHistory:
         copies of this scan (a new episode starts with zero temporal difference, not with the
         last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
         """
-        if kernels.wanted(points_body, self.compiled):
-            levelled, count = kernels.level(points_body, valid, rotation, self._keep_radius, FAR)
-            if self.compact and self.batch_size == 1:  # the kernel put the kept points first
-                self._push_one(levelled[0, :, : int(count[0])], position[0], scanned, reset)
-                return
-        else:
-            levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
-            levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
-            keep = levelled.square().sum(1) <= self._keep_radius**2  # [B,N]
-            if valid is not None:
-                keep &= valid
-            if self.compact and self.batch_size == 1:
-                # index_select on a 2-D tensor: ~20x faster than a boolean mask on CPU.
-                kept = levelled[0].index_select(1, keep[0].nonzero().squeeze(1))
-                self._push_one(kept, position[0], scanned, reset)
-                return
-            # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
-            first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices
-            levelled = levelled.gather(2, first[:, None, :].expand(-1, 3, -1))
-            count = keep.sum(1)
-            padding = torch.arange(levelled.shape[2], device=self.device) >= count[:, None]
-            levelled = levelled.masked_fill_(padding[:, None, :], FAR)
-        n = levelled.shape[2]
-
+        compiled = kernels.wanted(points_body, self.compiled)
+        if self.compact and self.batch_size == 1:
+            self._push_one(self._kept_one(points_body, valid, rotation, compiled), position[0],
+                           scanned, reset)
+            return
         take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         if scanned is not None:
             take &= scanned
         fill = take & (~self.filled if reset is None else (reset | ~self.filled))
         advance = take & ~fill
         self.head = torch.where(advance, (self.head + 1) % self.cfg.history, self.head)
+        n = points_body.shape[1]
         if self.compact:
             kept = self.counts.clone()
             envs = torch.arange(self.batch_size, device=self.device)
             kept[envs[take], self.head[take]] = 0  # the slot being overwritten
             kept[fill] = 0
             self._fit(max(n, int(kept.max())))
-
-        # The newest scan into the head slot of every env that took one, ...
+        elif n > self.capacity:
+            raise ValueError(f"scans of {n} points, but the history holds {self.capacity}")
         env = take.nonzero().squeeze(1)
         slot = self.head[env]
-        self.points[env, slot, :, :n] = levelled[env]
-        self.points[env, slot, :, n:] = FAR
-        self.counts[env, slot] = count[env]
+        if compiled:  # levelled straight into the ring slots (and every slot of a fresh env)
+            kernels.store(points_body, valid, rotation, self._keep_radius, FAR,
+                          torch.where(take, self.head, -1), fill, self.points, self.counts)
+        else:
+            levelled, count = self._levelled(points_body, valid, rotation)
+            # The newest scan into the head slot of every env that took one, ...
+            self.points[env, slot, :, :n] = levelled[env]
+            self.points[env, slot, :, n:] = FAR
+            self.counts[env, slot] = count[env]
+            # ... and into every slot of the envs starting afresh.
+            if bool(fill.any()):
+                self.points[fill, :, :, :n] = levelled[fill][:, None]
+                self.points[fill, :, :, n:] = FAR
+                self.counts[fill] = count[fill][:, None]
         self.positions[env, slot] = position[env]
-        # ... and into every slot of the envs starting afresh.
         if bool(fill.any()):
-            self.points[fill, :, :, :n] = levelled[fill][:, None]
-            self.points[fill, :, :, n:] = FAR
-            self.counts[fill] = count[fill][:, None]
             self.positions[fill] = position[fill][:, None]
         self.filled |= take
+
+    def _levelled(
+        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """The torch levelling: [B,3,N] with each scan's kept points first, and their counts."""
+        levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
+        levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
+        keep = levelled.square().sum(1) <= self._keep_radius**2  # [B,N]
+        if valid is not None:
+            keep &= valid
+        # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
+        first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices
+        levelled = levelled.gather(2, first[:, None, :].expand(-1, 3, -1))
+        count = keep.sum(1)
+        padding = torch.arange(levelled.shape[2], device=self.device) >= count[:, None]
+        return levelled.masked_fill_(padding[:, None, :], FAR), count
+
+    def _kept_one(
+        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor, compiled: bool
+    ) -> Tensor:
+        """The kept levelled points [3,n] of a batch of one."""
+        if compiled:
+            levelled, count = kernels.level(points_body, valid, rotation, self._keep_radius, FAR)
+            return levelled[0, :, : int(count[0])]
+        levelled, count = self._levelled(points_body, valid, rotation)
+        return levelled[0, :, : int(count[0])]
 
     def _push_one(
         self, points: Tensor, position: Tensor, scanned: Tensor | None, reset: Tensor | None

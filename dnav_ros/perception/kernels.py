@@ -442,3 +442,50 @@ def goal_frame(
     _goal_frame(points.numpy(), mask.numpy(), order.numpy(), np.cos(angle).astype(np.float32),
                 np.sin(angle).astype(np.float32), out, out_mask)
     return torch.from_numpy(out), torch.from_numpy(out_mask)
+
+
+@nb.njit(**JIT)
+def _store_frames(lo, hi, points_body, valid, rotation, keep_radius2, far, slot, fill, points,
+                  counts):
+    for b in range(lo, hi):
+        if slot[b] < 0:
+            continue
+        n = _level_frame(points_body[b], valid[b], rotation[b], keep_radius2, far,
+                         points[b, slot[b]])
+        counts[b, slot[b]] = n
+        if fill[b]:
+            for t in range(points.shape[1]):
+                if t != slot[b]:
+                    points[b, t] = points[b, slot[b]]
+                    counts[b, t] = n
+
+
+@nb.njit(parallel=True, **JIT)
+def _store_parallel(chunks, points_body, valid, rotation, keep_radius2, far, slot, fill, points,
+                    counts):
+    n = points_body.shape[0]
+    for c in nb.prange(chunks):
+        _store_frames(c * n // chunks, (c + 1) * n // chunks, points_body, valid, rotation,
+                      keep_radius2, far, slot, fill, points, counts)
+
+
+def store(
+    points_body: Tensor,
+    valid: Tensor | None,
+    rotation: Tensor,
+    keep_radius: float,
+    far: float,
+    slot: Tensor,
+    fill: Tensor,
+    points: Tensor,
+    counts: Tensor,
+) -> None:
+    """:func:`level` written straight into a history's ring buffer: env b's scan into
+    points[b, slot[b]] (slot -1: no scan this tick), and into every slot when fill[b]; counts
+    [B,T] updated. ``points`` must hold at least N columns (the caller checks)."""
+    b, n, _ = points_body.shape
+    if valid is None:
+        valid = torch.ones(b, n, dtype=torch.bool)
+    args = (points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
+            keep_radius**2, far, slot.numpy(), fill.numpy(), points.numpy(), counts.numpy())
+    _launch(_store_frames, _store_parallel, b, args)
