@@ -257,3 +257,9 @@ def test_slowly_growing_clouds_do_not_reallocate_every_scan():
         capacities.add(history.capacity)
     assert len(capacities) <= 4
     assert history.capacity >= n
+
+
+def test_scan_wider_than_a_fixed_history_is_refused():
+    history = ScanHistory(CFG, 2, max_points=10)
+    with pytest.raises(ValueError, match="20 points"):
+        history.push(torch.rand(2, 20, 3), None, torch.eye(3).expand(2, 3, 3), torch.zeros(2, 3))
