@@ -312,7 +312,9 @@ def sample(
 @nb.njit(**JIT)
 def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
     """Eq. 2 without the final yaw for one scan: body -> levelled world axes, the points kept
-    (finite, valid, within keep_radius) moved to the front in order, the rest set to ``far``."""
+    (finite, valid, within keep_radius) moved to the front in order, the rest set to ``far``.
+    An empty ``valid`` means every point is valid."""
+    all_valid = valid.shape[0] == 0
     n = 0
     for i in range(points_body.shape[0]):
         px, py, pz = points_body[i, 0], points_body[i, 1], points_body[i, 2]
@@ -321,7 +323,7 @@ def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
         z = rotation[2, 0] * px + rotation[2, 1] * py + rotation[2, 2] * pz
         # NaN fails the comparison, inf exceeds the radius: both are dropped. Branch-free
         # compaction: every point is written at n, n advances only past the kept ones.
-        keep = valid[i] & (x * x + y * y + z * z <= keep_radius2)
+        keep = (all_valid or valid[i]) & (x * x + y * y + z * z <= keep_radius2)
         out[0, n], out[1, n], out[2, n] = x, y, z
         n += keep
     out[:, n:] = far
@@ -342,17 +344,20 @@ def _level_parallel(chunks, points_body, valid, rotation, keep_radius2, far, out
                       keep_radius2, far, out, counts)
 
 
+def _valid(valid: Tensor | None, batch: int) -> np.ndarray:
+    """The validity mask for the kernels; [B,0] stands for "all valid" (no mask to build)."""
+    return np.empty((batch, 0), np.bool_) if valid is None else valid.numpy()
+
+
 def level(
     points_body: Tensor, valid: Tensor | None, rotation: Tensor, keep_radius: float, far: float
 ) -> tuple[Tensor, Tensor]:
     """Levelled scans [B,3,N], each env's kept points first and ``far`` after, and the kept
     counts [B]; see :meth:`dnav_ros.perception.history.ScanHistory.push`."""
     b, n, _ = points_body.shape
-    if valid is None:
-        valid = torch.ones(b, n, dtype=torch.bool)
     out = np.empty((b, 3, n), np.float32)
     counts = np.empty(b, np.int64)
-    args = (points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
+    args = (points_body.float().numpy(), _valid(valid, b), rotation.float().numpy(),
             keep_radius**2, far, out, counts)
     _launch(_level_frames, _level_parallel, b, args)
     return torch.from_numpy(out), torch.from_numpy(counts)
@@ -483,9 +488,7 @@ def store(
     """:func:`level` written straight into a history's ring buffer: env b's scan into
     points[b, slot[b]] (slot -1: no scan this tick), and into every slot when fill[b]; counts
     [B,T] updated. ``points`` must hold at least N columns (the caller checks)."""
-    b, n, _ = points_body.shape
-    if valid is None:
-        valid = torch.ones(b, n, dtype=torch.bool)
-    args = (points_body.float().numpy(), valid.numpy(), rotation.float().numpy(),
+    b = points_body.shape[0]
+    args = (points_body.float().numpy(), _valid(valid, b), rotation.float().numpy(),
             keep_radius**2, far, slot.numpy(), fill.numpy(), points.numpy(), counts.numpy())
     _launch(_store_frames, _store_parallel, b, args)
