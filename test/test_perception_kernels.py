@@ -159,3 +159,28 @@ def test_goal_frame_matches_torch():
     ref = torch.bmm(ref.reshape(2, -1, 3), yaw_matrix(psi0)).reshape(2, 3, 3, 16, 3)
     assert torch.allclose(out, ref, atol=1e-5)
     assert torch.equal(out_mask, mask.gather(1, idx.expand(2, 3, 3, 16)).transpose(1, 2))
+
+
+def test_goal_state_matches_torch():
+    """psi_0, eq. 3's offsets, the frame order and eq. 8's state, incl. a target reached."""
+    from dnav_ros.perception.waygoal import way_goal_state
+
+    gen = torch.Generator().manual_seed(1)
+    position = torch.randn(4, 3, generator=gen) * 10
+    velocity, acceleration = torch.randn(2, 4, 3, generator=gen)
+    target = torch.randn(4, 3, generator=gen) * 10
+    target[3] = position[3]  # on its target: e_hat = 0, no NaN
+    final = torch.tensor([True, False, True, False])
+    history = ScanHistory(CFG, 4, max_points=8)
+    history.positions = torch.randn(4, 3, 3, generator=gen)
+    history.head = torch.tensor([0, 1, 2, 1])
+    psi0, offsets, order, state = kernels.goal_state(
+        CFG, history.positions, history.head, position, velocity, acceleration, target, final)
+    ref_psi0 = reference_yaw(position, target)
+    assert torch.allclose(psi0, ref_psi0, atol=1e-6)
+    assert torch.allclose(offsets, history.positions - position[:, None], atol=1e-6)
+    assert torch.equal(order, history.order())
+    ref = way_goal_state(position, velocity, acceleration, target, final,
+                         yaw_matrix(ref_psi0), CFG.max_speed)
+    assert torch.allclose(state, ref, atol=1e-5)
+    assert not state[3, :3].any() and torch.isfinite(state).all()

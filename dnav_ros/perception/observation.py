@@ -51,36 +51,40 @@ def observe(
     on CPU and torch elsewhere).
     """
     compiled = kernels.wanted(history.points, history.compiled if compiled is None else compiled)
+    if compiled:  # the steps below on numba kernels: a handful of calls instead of ~100 ops
+        psi0, offsets, order, state = kernels.goal_state(
+            cfg, history.positions, history.head, position, velocity, acceleration, target,
+            target_is_final,
+        )
+        # The kernels stop at each scan's count and want the contiguous buffer.
+        proj = project(cfg, history.points, offsets, psi0, history.counts, True)
+        depth, bins, selected = kernels.saliency(cfg, proj.depth, order)
+        samples = sample_bins(
+            cfg, history.points, offsets, proj.point_bin, selected, history.counts, True
+        )
+        sampled, mask = kernels.goal_frame(samples.points, samples.mask, order, psi0)
+        return Observation(depth, sampled, mask, state, psi0, selected, bins)
+
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
     order = history.order()  # [B,T]: slot of frame k
-    # The kernels stop at each scan's count and want the contiguous buffer; torch ops would
-    # pay for every padding column.
-    points = history.points if compiled else history.stored()
-    proj = project(cfg, points, offsets, psi0, history.counts, compiled)
-    if compiled:  # the same steps as below, on the small tensors, in two numba calls
-        depth, bins, selected = kernels.saliency(cfg, proj.depth, order)
-        samples = sample_bins(cfg, points, offsets, proj.point_bin, selected, history.counts, True)
-        sampled, mask = kernels.goal_frame(samples.points, samples.mask, order, psi0)
-        yaw = yaw_matrix(psi0)
-    else:
-        b, t = order.shape
-        h, w = proj.depth.shape[2:]
-        depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
-        bins = bin_saliency(cfg, cell_saliency(depth))
-        selected = top_bins(cfg, bins, depth[:, 0])
-        samples = sample_bins(
-            cfg, points, offsets, proj.point_bin, selected, history.counts, False
-        )
-        k, s = cfg.top_k, cfg.n_sample
-        idx = order[:, :, None, None]
-        sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))
-        mask = samples.mask.gather(1, idx.expand(b, t, k, s)).transpose(1, 2)
-        # [B,T,K,S,3] -> [B,K,T,S,3], rotated into the goal-aligned frame (eq. 2's
-        # R_z(-psi_0)): row vectors times R_z(psi_0), the matrix the state of eq. 8 uses too.
-        yaw = yaw_matrix(psi0)
-        sampled = torch.bmm(sampled.transpose(1, 2).reshape(b, k * t * s, 3), yaw)
-        sampled = sampled.reshape(b, k, t, s, 3)
+    points = history.stored()  # torch ops would pay for every padding column
+    proj = project(cfg, points, offsets, psi0, history.counts, False)
+    b, t = order.shape
+    h, w = proj.depth.shape[2:]
+    depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
+    bins = bin_saliency(cfg, cell_saliency(depth))
+    selected = top_bins(cfg, bins, depth[:, 0])
+    samples = sample_bins(cfg, points, offsets, proj.point_bin, selected, history.counts, False)
+    k, s = cfg.top_k, cfg.n_sample
+    idx = order[:, :, None, None]
+    sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))
+    mask = samples.mask.gather(1, idx.expand(b, t, k, s)).transpose(1, 2)
+    # [B,T,K,S,3] -> [B,K,T,S,3], rotated into the goal-aligned frame (eq. 2's R_z(-psi_0)):
+    # row vectors times R_z(psi_0), the matrix the state of eq. 8 uses too.
+    yaw = yaw_matrix(psi0)
+    sampled = torch.bmm(sampled.transpose(1, 2).reshape(b, k * t * s, 3), yaw)
+    sampled = sampled.reshape(b, k, t, s, 3)
     state = way_goal_state(
         position, velocity, acceleration, target, target_is_final, yaw, cfg.max_speed
     )
