@@ -31,7 +31,8 @@ from dnav_ros.eval.tick_bench import open_policy, percentile
 from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
-STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms", "cloud_age_s", "odom_age_s")
+STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms", "cloud_to_cmd_ms", "cloud_age_s",
+          "odom_age_s")
 DISTINCT_SCANS = 40  # generated up front and cycled (generation costs more than a tick)
 
 
@@ -142,4 +143,5 @@ def _collect(msg: DiagnosticArray, stages: dict[str, list[float]]) -> None:
     values = {kv.key: kv.value for kv in msg.status[0].values}
     if values.get("state") == "navigating":
         for key in STAGES:
-            stages[key].append(float(values[key]))
+            if values.get(key, "none") != "none":
+                stages[key].append(float(values[key]))

@@ -63,6 +63,8 @@ class NavigatorNode(Node):
         self.last_tick_from_input = False
         self.next_due: float | None = None
         self.decode_ms = 0.0
+        self.cloud_in: float | None = None  # perf_counter at the last cloud callback's entry
+        self.cloud_to_cmd_ms: float | None = None  # that callback -> its cmd_vel published
         self.ticks = 0
         self.get_logger().info(
             f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
@@ -112,7 +114,7 @@ class NavigatorNode(Node):
     # ---------------------------------------------------------------------- callbacks
     def _on_cloud(self, msg: PointCloud2) -> None:
         try:
-            t0 = time.perf_counter()
+            t0 = self.cloud_in = time.perf_counter()
             points = read_xyz(msg)
             self.decode_ms = (time.perf_counter() - t0) * 1e3
             stamp = stamp_seconds(msg.header.stamp)
@@ -187,6 +189,8 @@ class NavigatorNode(Node):
             float(v) for v in result.velocity
         )
         self.cmd_pub.publish(cmd)  # first: everything below is for people, not the vehicle
+        if from_input and self.cloud_in is not None and self.cfg.tick_source == "timer":
+            self.cloud_to_cmd_ms = (time.perf_counter() - self.cloud_in) * 1e3
         self.ticks += 1
         if result.state != "navigating":
             self._warn(f"holding still ({result.state}): {result.reason}")
@@ -209,6 +213,7 @@ class NavigatorNode(Node):
             "cloud_age_s": fmt(result.cloud_age),
             "odom_age_s": fmt(result.odom_age),
             "decode_ms": fmt(self.decode_ms),
+            "cloud_to_cmd_ms": fmt(self.cloud_to_cmd_ms),
             **{k: fmt(v) for k, v in result.latency_ms.items()},
             "velocity": ",".join(f"{v:.3f}" for v in result.velocity),
             "ticks": str(self.ticks),
