@@ -1,11 +1,14 @@
-"""Compiled (numba) CPU path of the per-point perception work: eqs. 3-5 and 7 and the
-centroid-nearest sampling of Sec. III.D, two passes over the points each.
+"""Compiled (numba) CPU path of the perception: the per-point work -- levelling and storing a
+scan (eq. 2), gridding the aligned history (eqs. 3-5, 7), centroid-nearest sampling (Sec.
+III.D) -- and the small per-tick steps around it -- psi_0 and the way-goal state (eq. 8),
+saliency and Top-K (eqs. 6-7), the goal-frame reordering of the samples.
 
-Same semantics as the torch implementation in :mod:`~dnav_ros.perception.projection` and
-:mod:`~dnav_ros.perception.saliency`, which stays the reference and the CUDA path; the
-perception tests run on both, and ``test_perception_kernels`` compares them point for point.
-On a CPU the torch version is bound by per-op dispatch and by a dozen passes over the points
-(about 2 ms of an onboard tick here); the kernels need about 0.6 ms.
+Same semantics as the torch implementation (:mod:`~dnav_ros.perception.history`,
+``projection``, ``saliency``, ``waygoal``, ``observation``), which stays the reference and the
+CUDA path; the perception tests run on both, and ``test_perception_kernels`` compares them
+piece by piece. On a CPU the torch version is bound by per-op dispatch (~200 ops of 3-10 us per
+onboard tick) and by a dozen passes over the points; here each point is touched two or three
+times and a tick is a handful of calls.
 
 Cell indices come from a branch-free polynomial atan2 in float32, so the point loop vectorises
 (8 lanes); torch decides cells with its own float32 atan2/asin. The two paths can therefore
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 
 import numba as nb
 import numpy as np
@@ -30,7 +34,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     # sleep between launches. Must be set before the first parallel launch.
     nb.config.THREADING_LAYER = "workqueue"
 
-# fastmath without "nnan"/"ninf": inf thresholds stand for elevations beyond +-90 deg.
+# fastmath without "nnan"/"ninf": inf marks empty sample slots and bins already taken.
 JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 EDGE_TOLERANCE = 1e-6  # rad: about float32 resolution; see _cells_frame
 _PARALLEL_FRAMES = 8  # below this many frames a parallel launch costs more than it saves
@@ -175,7 +179,10 @@ def _counts(points: Tensor, counts: Tensor | None) -> np.ndarray:
     return np.minimum(counts.numpy(), n)
 
 
-def _launch(frames_kernel, parallel_kernel, frames: int, args: tuple) -> None:
+def _launch(
+    frames_kernel: Callable[..., None], parallel_kernel: Callable[..., None], frames: int,
+    args: tuple,
+) -> None:
     """Small batches (the onboard B = 1) in the calling thread; larger ones in one chunk of
     frames per numba thread."""
     if frames < _PARALLEL_FRAMES or nb.get_num_threads() == 1:
