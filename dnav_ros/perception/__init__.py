@@ -1,5 +1,5 @@
-"""Dual-resolution spatio-temporal perception (Sec. III.C-E): torch, plus numba kernels for
-the per-point work on CPU (same semantics, tested against each other); no ROS.
+"""Dual-resolution spatio-temporal perception (Sec. III.C-E): torch, and numba kernels for
+the same steps on CPU (same semantics, tested against each other); no ROS.
 
 One implementation, batched over environments: training runs it on B simulated envs, the
 navigator on a batch of one.
