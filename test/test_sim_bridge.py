@@ -41,6 +41,8 @@ DOMAIN = own_domain(1)
 HORIZON = 400
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 TIE_ORDER = {"/goal": 0, "/cloud": 1, "/odom": 2, "/cmd_vel": 3}
 RECORDED = {"/cloud": PointCloud2, "/odom": Odometry, "/goal": PoseStamped,
             "/cmd_vel": TwistStamped}
@@ -73,8 +75,10 @@ def flight(model, tmp_path_factory):
                     ns = round(stamp_seconds(msg.header.stamp) * 1e9) + TIE_ORDER[topic]
                     writer.write(topic, msg, ns)
 
-                qos = qos_profile_sensor_data if topic in ("/cloud", "/odom") else (
-                    LATCHED if topic == "/goal" else 10)
+                # Deep queues: the lock-step flight runs faster than real time and this
+                # recorder (Python, writing MCAP) must not drop what it lags behind on.
+                qos = DEEP_SENSOR if topic in ("/cloud", "/odom") else (
+                    LATCHED if topic == "/goal" else DEEP_RELIABLE)
                 node.create_subscription(msg_type, topic, record, qos)
             node.create_subscription(String, "/sim_bridge/episode",
                                      lambda m: episodes.append(json.loads(m.data)), LATCHED)

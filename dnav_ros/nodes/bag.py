@@ -32,6 +32,7 @@ from rclpy.qos import (
 from rclpy.serialization import serialize_message
 
 METADATA_VERSION = 8  # rosbag2 metadata format of Jazzy's default writer era; older ones load too
+RECORD_DEPTH = 1000  # messages queued per recorded topic before the oldest is dropped
 BUILTIN_TYPES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring",
@@ -123,15 +124,15 @@ def qos_to_dict(qos: QoSProfile) -> dict[str, Any]:
     }
 
 
-def qos_from_dicts(profiles: list[dict[str, Any]]) -> QoSProfile:
-    """What to play a topic with: best effort only if a recorded publisher offered only that
-    (reliable is what every subscriber accepts), transient-local only if all of them offered it
-    (as ros2 bag play adapts)."""
+def qos_from_dicts(profiles: list[dict[str, Any]], depth: int = 10) -> QoSProfile:
+    """What to play (or record) a topic with: best effort only if a recorded publisher offered
+    only that (reliable is what every subscriber accepts), transient-local only if all of them
+    offered it (as ros2 bag play adapts)."""
     reliable = all(p.get("reliability") == 1 for p in profiles)
     latched = bool(profiles) and all(p.get("durability") == 1 for p in profiles)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=10,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
@@ -275,8 +276,10 @@ def record(
                 writer.write_raw(name, data, time.time_ns())
                 total[0] += 1
 
-            node.create_subscription(message_class(found[name]), name, on_message,
-                                     qos_from_dicts(writer.topics[name].qos), raw=True)
+            # A deep queue: a recorder that falls behind for a moment (a lock-step simulator
+            # runs faster than real time) must catch up, not drop messages.
+            qos = qos_from_dicts(writer.topics[name].qos, depth=RECORD_DEPTH)
+            node.create_subscription(message_class(found[name]), name, on_message, qos, raw=True)
         end = time.monotonic() + duration if duration > 0 else float("inf")
         try:
             while time.monotonic() < end and not (max_messages and total[0] >= max_messages):
