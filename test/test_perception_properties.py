@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
@@ -109,7 +110,37 @@ def test_static_scene_from_moving_uav_has_near_zero_saliency(seed):
         pos = torch.tensor([0.3 * k, 0.1 * k, 1.5 + 0.05 * k])
         scans.append((world_to_body(world, rot, pos), rot, pos))
     obs = run(scans)
-    assert obs.bin_saliency.max().item() < 1e-4
+    salient = obs.bin_saliency > 1e-4
+    if salient.any():
+        # The one exception is float rounding at a cell edge: the same world point, aligned
+        # from three poses, can land on either side of an edge it sits on (to ~1e-6 rad). Each
+        # salient bin must then border such a point (exact angles in float64).
+        edge_bins = bins_with_edge_points(world, scans[-1][2], (8.0, 3.0, 1.5), 1e-5)
+        assert set(map(tuple, salient[0].nonzero().tolist())) <= edge_bins, (
+            obs.bin_saliency.max().item())
+
+
+def bins_with_edge_points(world, position, target, tolerance) -> set[tuple[int, int]]:
+    """Bins (n, m) on either side of every cell edge that a world point within r_s lies
+    within ``tolerance`` rad of, in the goal-aligned frame of ``position`` -> ``target``."""
+    p = (world.double() - position.double()).numpy()
+    psi0 = math.atan2(target[1] - float(position[1]), target[0] - float(position[0]))
+    near = np.linalg.norm(p, axis=1) <= CFG.sensing_radius
+    u = (np.arctan2(p[:, 1], p[:, 0]) - psi0 + math.pi) / CFG.azimuth_step % CFG.n_azimuth
+    v = (np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])) - math.radians(CFG.elevation_min_deg))
+    v = v / CFG.elevation_step
+    out = set()
+    for uu, vv, ok in zip(u, v, near, strict=True):
+        on_u = abs(uu - round(uu)) * CFG.azimuth_step < tolerance
+        on_v = abs(vv - round(vv)) * CFG.elevation_step < tolerance
+        if not ok or not (on_u or on_v):
+            continue
+        for du in (-0.5, 0.5) if on_u else (0.0,):
+            for dv in (-0.5, 0.5) if on_v else (0.0,):
+                cu, cv = int((uu + du) // 1) % CFG.n_azimuth, int((vv + dv) // 1)
+                if 0 <= cv < CFG.n_elevation:
+                    out.add((cv // CFG.bin_elevation_cells, cu // CFG.bin_azimuth_cells))
+    return out
 
 
 def test_single_moving_obstacle_makes_its_bin_top_1():

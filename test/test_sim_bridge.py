@@ -65,6 +65,7 @@ def flight(model, tmp_path_factory):
     try:
         with RosHarness(DOMAIN) as ros:
             node = ros.node("flight_recorder")
+            subs = {}
             for topic, msg_type in RECORDED.items():
                 writer.add_topic(topic, f"{msg_type.__module__.split('.')[0]}/msg/"
                                         f"{msg_type.__name__}")
@@ -79,18 +80,22 @@ def flight(model, tmp_path_factory):
                 # recorder (Python, writing MCAP) must not drop what it lags behind on.
                 qos = DEEP_SENSOR if topic in ("/cloud", "/odom") else (
                     LATCHED if topic == "/goal" else DEEP_RELIABLE)
-                node.create_subscription(msg_type, topic, record, qos)
+                subs[topic] = node.create_subscription(msg_type, topic, record, qos)
             node.create_subscription(String, "/sim_bridge/episode",
                                      lambda m: episodes.append(json.loads(m.data)), LATCHED)
             # The recorder is up first; the bridge starts flying once the navigator is connected.
             nav = dnav_process(["run", "navigator", "--ros-args", "-p", f"model:={model}",
                                 "-p", "use_sim_time:=true", "-p", "tick_source:=odom"], DOMAIN)
+            procs.append(nav)
+            # The bridge starts flying once the navigator listens; the recorder must already
+            # hear the navigator's commands then (the lock-step flight outruns discovery).
+            assert ros.spin_until(lambda: subs["/cmd_vel"].get_publisher_count() > 0, 60.0)
             bridge = dnav_process(["run", "sim_bridge", "--ros-args",
                                    "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
                                    "-p", f"horizon:={HORIZON}", "-p", "episodes:=1",
                                    "-p", "min_subscribers:=2",
                                    "-p", f"trajectory_out:={trajectory}"], DOMAIN)
-            procs += [bridge, nav]
+            procs.insert(0, bridge)
             finished = ros.spin_until(
                 lambda: bool(episodes) or bridge.poll() is not None or nav.poll() is not None,
                 timeout=150.0)
