@@ -158,8 +158,8 @@ class ScanHistory:
     ) -> Tensor:
         """The kept levelled points [3,n] of a batch of one."""
         if compiled:
-            levelled, count = kernels.level(points_body, valid, rotation, self._keep_radius, FAR)
-            return levelled[0, :, : int(count[0])]
+            return kernels.level_one(points_body[0], None if valid is None else valid[0],
+                                     rotation[0], self._keep_radius, FAR)
         levelled, count = self._levelled(points_body, valid, rotation)
         return levelled[0, :, : int(count[0])]
 

@@ -337,37 +337,21 @@ def _level_frame(points_body, valid, rotation, keep_radius2, far, out):
     return n
 
 
-@nb.njit(**JIT)
-def _level_frames(lo, hi, points_body, valid, rotation, keep_radius2, far, out, counts):
-    for b in range(lo, hi):
-        counts[b] = _level_frame(points_body[b], valid[b], rotation[b], keep_radius2, far, out[b])
+def _valid(valid: Tensor | None, *batch: int) -> np.ndarray:
+    """The validity mask for the kernels; an empty last axis stands for "all valid" (no mask
+    to build)."""
+    return np.empty((*batch, 0), np.bool_) if valid is None else valid.numpy()
 
 
-@nb.njit(parallel=True, **JIT)
-def _level_parallel(chunks, points_body, valid, rotation, keep_radius2, far, out, counts):
-    n = points_body.shape[0]
-    for c in nb.prange(chunks):
-        _level_frames(c * n // chunks, (c + 1) * n // chunks, points_body, valid, rotation,
-                      keep_radius2, far, out, counts)
-
-
-def _valid(valid: Tensor | None, batch: int) -> np.ndarray:
-    """The validity mask for the kernels; [B,0] stands for "all valid" (no mask to build)."""
-    return np.empty((batch, 0), np.bool_) if valid is None else valid.numpy()
-
-
-def level(
+def level_one(
     points_body: Tensor, valid: Tensor | None, rotation: Tensor, keep_radius: float, far: float
-) -> tuple[Tensor, Tensor]:
-    """Levelled scans [B,3,N], each env's kept points first and ``far`` after, and the kept
-    counts [B]; see :meth:`dnav_ros.perception.history.ScanHistory.push`."""
-    b, n, _ = points_body.shape
-    out = np.empty((b, 3, n), np.float32)
-    counts = np.empty(b, np.int64)
-    args = (points_body.float().numpy(), _valid(valid, b), rotation.float().numpy(),
-            keep_radius**2, far, out, counts)
-    _launch(_level_frames, _level_parallel, b, args)
-    return torch.from_numpy(out), torch.from_numpy(counts)
+) -> Tensor:
+    """The kept levelled points [3,n] of one scan (points_body [N,3], valid [N] or None,
+    rotation [3,3]); see :meth:`dnav_ros.perception.history.ScanHistory.push`."""
+    out = np.empty((3, points_body.shape[0]), np.float32)
+    n = _level_frame(points_body.float().numpy(), _valid(valid), rotation.float().numpy(),
+                     keep_radius**2, far, out)
+    return torch.from_numpy(out[:, :n])
 
 
 @nb.njit(**JIT)
