@@ -11,7 +11,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Odometry
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from ros_helpers import RosHarness, dnav_process, own_domain
 from sensor_msgs.msg import PointCloud2
@@ -22,6 +22,7 @@ from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
 N = 30
+DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 DOMAIN = own_domain(2)
 
 
@@ -92,7 +93,9 @@ def test_record_info_play_round_trip(tmp_path):
     with RosHarness(DOMAIN) as ros:
         node = ros.node("bag_sink")
         for topic, msg_type in (("/cloud", PointCloud2), ("/odom", Odometry), ("/note", String)):
-            qos = qos_profile_sensor_data if topic == "/cloud" else 10
+            # Best effort like the recording, but deep: a sink that lags for a moment must not
+            # lose what the player sent at twice the recorded rate.
+            qos = DEEP_SENSOR if topic == "/cloud" else 10
             node.create_subscription(msg_type, topic,
                                      lambda m, t=topic: received[t].append(m), qos)
         player = dnav_process(["bag", "play", str(bag), "--rate", "2.0",
