@@ -117,3 +117,43 @@ def test_kill_saves_a_resumable_checkpoint(tmp_path):
     _, _, _, extra = load_checkpoint(run / CHECKPOINT)
     assert 0 < extra["step"] < 100000
     assert (run / AGENT_STATE).exists()
+
+
+def test_success_is_a_truncation_for_learning():
+    """A success ends the simulated episode but is handed to skrl as a truncation (the return
+    bootstrapped); collisions stay terminal. With the option off, success is terminal."""
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv, toward_target
+    from dnav_ros.train.skrl_adapter import SkrlNavEnv
+
+    for bootstrap in (True, False):
+        env = SkrlNavEnv(NavEnv(load_scenario("empty"), batch_size=2, seed=3),
+                         success_bootstrap=bootstrap)
+        env.reset()
+        for _ in range(1500):
+            result = env._env.step(toward_target(env._env))
+            if result.episodes:
+                break
+        assert bool(result.episodes["success"].all()) and len(result.episodes["env"]) >= 1
+        arrived = result.episodes["env"]
+        assert bool(result.terminated[arrived].all())  # the simulator's own view
+        terminated, truncated = env.learning_signals(result)
+        assert terminated.shape == truncated.shape == (2, 1)
+        assert bool(truncated[arrived, 0].all()) is bootstrap
+        assert bool(terminated[arrived, 0].any()) is not bootstrap
+        others = torch.ones(2, dtype=torch.bool)
+        others[arrived] = False
+        assert not terminated[others].any() and not truncated[others].any()
+
+
+def test_boolean_train_flags_parse():
+    import argparse
+
+    from dnav_ros.train import cli
+
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(), argparse.ArgumentParser().add_subparsers())
+    args = parser.parse_args(["train", "--run", "r", "--success-bootstrap", "false"])
+    assert cli.train_config(args).success_bootstrap is False
+    args = parser.parse_args(["train", "--run", "r"])
+    assert cli.train_config(args).success_bootstrap is True

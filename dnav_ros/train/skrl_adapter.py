@@ -15,7 +15,7 @@ from torch import Tensor
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.network import DNavNetwork
-from dnav_ros.sim.env import NavEnv
+from dnav_ros.sim.env import NavEnv, StepResult
 from dnav_ros.train.layout import ObservationLayout
 
 
@@ -49,8 +49,11 @@ class EpisodeStats:
 class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
-    def __init__(self, env: NavEnv) -> None:
+    def __init__(self, env: NavEnv, success_bootstrap: bool = True) -> None:
+        """``success_bootstrap``: report reaching the goal to skrl as a truncation, so its
+        return is bootstrapped (TrainConfig.success_bootstrap)."""
         super().__init__(env)
+        self.success_bootstrap = success_bootstrap
         self.layout = ObservationLayout(env.pcfg)
         self._observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,))
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (3,))
@@ -85,13 +88,18 @@ class SkrlNavEnv(Wrapper):
         info.setdefault("episode", {}).update(
             {f"Reward / {name}": term.mean() for name, term in result.terms.items()}
         )
-        return (
-            self.layout.pack(result.obs),
-            result.reward[:, None],
-            result.terminated[:, None],
-            result.truncated[:, None],
-            info,
-        )
+        terminated, truncated = self.learning_signals(result)
+        return self.layout.pack(result.obs), result.reward[:, None], terminated, truncated, info
+
+    def learning_signals(self, result: StepResult) -> tuple[Tensor, Tensor]:
+        """skrl's (terminated, truncated) [B,1]: the simulator's, except that a success is a
+        truncation when ``success_bootstrap`` is on."""
+        terminated, truncated = result.terminated, result.truncated
+        if self.success_bootstrap and result.episodes:
+            arrived = result.episodes["env"][result.episodes["success"]]
+            terminated, truncated = terminated.clone(), truncated.clone()
+            terminated[arrived], truncated[arrived] = False, True
+        return terminated[:, None], truncated[:, None]
 
     def state(self) -> None:
         return None

@@ -135,7 +135,10 @@ def build(
         local = skrl_config.torch.local_rank
         device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
     seed = tcfg.seed + skrl_config.torch.rank
-    env = SkrlNavEnv(NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=seed, device=device))
+    env = SkrlNavEnv(
+        NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=seed, device=device),
+        success_bootstrap=tcfg.success_bootstrap,
+    )
     torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
     cfg = PPO_CFG(
