@@ -14,7 +14,5 @@ navigator:
     tick_source: "timer"            # timer | odom (lock-step simulation)
     tick_on_cloud: true             # timer mode: tick as soon as a cloud is in the history
     pose_wait: 0.1                  # s a cloud waits for odometry with its stamp
-    velocity_tau: 0.1               # s, velocity low-pass
-    accel_tau: 0.2                  # s, acceleration low-pass
     threads: 1                      # torch intra-op threads
     warn_period: 2.0                # s between repeated warnings

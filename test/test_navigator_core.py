@@ -12,8 +12,8 @@ import torch
 from ros_helpers import one_torch_thread, untrained_model  # noqa: F401 (autouse)
 
 from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore
-from dnav_ros.nodes.odometry import MotionEstimator
 from dnav_ros.perception import ScanHistory, euler_to_matrix, observe
+from dnav_ros.perception.motion import MotionEstimator
 from dnav_ros.policy import ModelMismatchError, load_policy
 
 IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])
@@ -191,8 +191,8 @@ def test_motion_estimator_differentiates_and_filters():
     for i in range(60):  # 3 s of 20 Hz FAST-LIO odometry: pose only, twist all zero
         t = i * 0.05
         est.update(t, v * t, np.zeros(3))
-    np.testing.assert_allclose(est.velocity, v, atol=1e-3)
-    np.testing.assert_allclose(est.acceleration, 0.0, atol=1e-2)
+    np.testing.assert_allclose(est.velocity[0], v, atol=1e-3)
+    np.testing.assert_allclose(est.acceleration[0], 0.0, atol=1e-2)
     assert not est.twist_seen
     # Constant acceleration is tracked (with the filters' lag).
     est = MotionEstimator(0.05, 0.05, 0.3)
@@ -200,7 +200,7 @@ def test_motion_estimator_differentiates_and_filters():
     for i in range(100):
         t = i * 0.02
         est.update(t, 0.5 * a * t * t)
-    np.testing.assert_allclose(est.acceleration, a, atol=0.05)
+    np.testing.assert_allclose(est.acceleration[0], a, atol=0.05)
     # A gap restarts: no velocity spike from differencing across it.
     est.update(10.0, np.array([100.0, 0.0, 0.0]))
     assert not est.velocity.any()
@@ -211,7 +211,33 @@ def test_motion_estimator_uses_a_filled_twist():
     est.update(0.0, np.zeros(3), np.array([2.0, 0.0, 0.0]))
     est.update(0.05, np.zeros(3), np.array([2.0, 0.0, 0.0]))  # the pose disagrees: twist wins
     assert est.twist_seen
-    np.testing.assert_allclose(est.velocity, [2.0, 0.0, 0.0])
+    np.testing.assert_allclose(est.velocity[0], [2.0, 0.0, 0.0])
+
+
+def test_motion_estimator_is_batched_with_independent_envs():
+    """The simulator's use: B vehicles in one call, a restart of one leaves the others alone,
+    a repeated stamp is ignored, and each env matches a batch-of-one estimator fed its data."""
+    v = np.array([[1.0, 0.0, 0.0], [0.0, -2.0, 1.0], [0.5, 0.5, 0.0]])
+    batch = MotionEstimator(0.1, 0.2, max_gap=0.3, batch_size=3)
+    single = [MotionEstimator(0.1, 0.2, max_gap=0.3) for _ in range(3)]
+    for i in range(40):
+        t = i * 0.05
+        stamps = np.array([t, t, 0.0 if i < 20 else t])  # env 2: a duplicate stamp for 1 s
+        positions = v * stamps[:, None]
+        if i == 30:
+            batch.reset(np.array([False, True, False]))
+            single[1].reset()
+        batch.update(stamps, positions)
+        for e in range(3):
+            single[e].update(stamps[e], positions[e])
+    for e in range(3):
+        np.testing.assert_array_equal(batch.velocity[e], single[e].velocity[0])
+        np.testing.assert_array_equal(batch.acceleration[e], single[e].acceleration[0])
+    np.testing.assert_allclose(batch.velocity[0], v[0], atol=1e-3)
+    # env 1 restarted 0.45 s ago: at rest then, the filter has caught up most of the way.
+    assert 0.9 * 2.0 < -batch.velocity[1, 1] < 2.0
+    # env 2 sat on one stamp (no spike), then moved for a second.
+    np.testing.assert_allclose(batch.velocity[2], v[2], atol=0.05)
 
 
 def test_config_defaults_are_one_source():

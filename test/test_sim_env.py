@@ -237,3 +237,26 @@ def test_scan_rate_20_hz_scans_every_env_every_tick() -> None:
     heads = env.history.head.clone()
     env.step(torch.zeros(2, 3))
     assert (env.history.head != heads).all()  # every env pushed a new scan
+
+
+def test_policy_sees_velocity_estimated_from_odometry() -> None:
+    """Eq. 8's v and a come from the odometry positions through the onboard estimator (with
+    its lag), not from the simulator's true state."""
+    from dnav_ros.perception.frames import yaw_matrix
+    from dnav_ros.perception.waygoal import way_goal_state
+
+    env = NavEnv(load_scenario("empty"), batch_size=2, seed=0)
+    env.reset()
+    lag = []
+    for _ in range(60):
+        result = env.step(toward_target(env))
+        estimate = torch.as_tensor(env.motion.velocity, dtype=torch.float32)
+        lag.append(float((estimate - env.vehicle.velocity).norm(dim=-1).max()))
+        expected = way_goal_state(
+            env.vehicle.odom_position, estimate,
+            torch.as_tensor(env.motion.acceleration, dtype=torch.float32), env.target,
+            env.target_is_final, yaw_matrix(result.obs.psi0), env.pcfg.max_speed,
+        )
+        assert torch.allclose(result.obs.state, expected, atol=1e-5)
+    assert max(lag[:10]) > 0.2  # accelerating: the filtered estimate trails the truth
+    assert lag[-1] < 0.05  # steady flight: it has caught up

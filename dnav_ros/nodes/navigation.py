@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from dnav_ros.config import documented
-from dnav_ros.nodes.odometry import MotionEstimator
 from dnav_ros.perception import (
+    MotionEstimator,
     Observation,
     ScanHistory,
     action_to_velocity,
@@ -65,8 +65,6 @@ class NavigatorConfig:
         "from there, so a cloud waits for perception only, not for the timer phase")
     pose_wait: float = documented(
         0.1, "s, how long a cloud waits for odometry with its stamp before the latest pose is used")
-    velocity_tau: float = documented(0.1, "s, low-pass time constant of the velocity estimate")
-    accel_tau: float = documented(0.2, "s, low-pass time constant of the acceleration estimate")
     threads: int = documented(1, "torch intra-op threads for perception and policy")
     warn_period: float = documented(2.0, "s, minimum period of repeated warnings")
 
@@ -80,8 +78,6 @@ class NavigatorConfig:
             and all(math.isfinite(v) for v in self.lidar_extrinsic),
             "tick_source": self.tick_source in TICK_SOURCES,
             "pose_wait": self.pose_wait >= 0,
-            "velocity_tau": self.velocity_tau >= 0,
-            "accel_tau": self.accel_tau >= 0,
             "threads": self.threads >= 1,
         }
         bad = [k for k, ok in checks.items() if not ok]
@@ -174,7 +170,10 @@ class NavigatorCore:
         self.pcfg = policy.perception
         self.frames = CloudFrame(cfg)
         self.history = ScanHistory(self.pcfg)
-        self.motion = MotionEstimator(cfg.velocity_tau, cfg.accel_tau, max_gap=cfg.stale_timeout)
+        # The model's own time constants: it was trained on this estimate (perception/motion.py).
+        self.motion = MotionEstimator(
+            self.pcfg.velocity_tau, self.pcfg.accel_tau, max_gap=cfg.stale_timeout
+        )
         self.poses: deque[Pose] = deque(maxlen=256)
         self.odom_frame: str | None = None
         self.odom_received: float | None = None
@@ -317,7 +316,7 @@ class NavigatorCore:
             age(self.odom_received),
             self.active if self.targets is not None else -1,
             0 if self.targets is None else len(self.targets),
-            self.motion.position.copy() if self.odom_received is not None else None,
+            self.motion.position[0].copy() if self.odom_received is not None else None,
             obs,
         )
 
@@ -340,7 +339,7 @@ class NavigatorCore:
                 f"odometry is {now - self.odom_received:.2f} s old (> {cfg.stale_timeout} s)",
                 now,
             )
-        position = torch.as_tensor(self.motion.position, dtype=torch.float32)[None]
+        position = torch.as_tensor(self.motion.position, dtype=torch.float32)
         self._advance(position)
         if self.reached:
             return self.hold("goal_reached", f"within {cfg.goal_tolerance} m of the goal", now)
@@ -359,8 +358,8 @@ class NavigatorCore:
                 self.pcfg,
                 self.history,
                 position,
-                torch.as_tensor(self.motion.velocity, dtype=torch.float32)[None],
-                torch.as_tensor(self.motion.acceleration, dtype=torch.float32)[None],
+                torch.as_tensor(self.motion.velocity, dtype=torch.float32),
+                torch.as_tensor(self.motion.acceleration, dtype=torch.float32),
                 torch.as_tensor(self.targets[self.active], dtype=torch.float32)[None],
                 torch.tensor([self.active == len(self.targets) - 1]),
             )

@@ -8,10 +8,12 @@ navigator on a batch of one.
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.frames import euler_to_matrix, quaternion_to_matrix, rotate_z
 from dnav_ros.perception.history import ScanHistory
+from dnav_ros.perception.motion import MotionEstimator
 from dnav_ros.perception.observation import Observation, action_to_velocity, observe
 from dnav_ros.perception.waygoal import advance_target, way_goal_state
 
 __all__ = [
+    "MotionEstimator",
     "Observation",
     "PerceptionConfig",
     "ScanHistory",

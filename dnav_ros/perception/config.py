@@ -27,6 +27,10 @@ class PerceptionConfig:
     waypoint_threshold: float = 0.5  # m, active-target switch distance (Sec. III.E)
     max_speed: float = 3.0  # v_max, m/s: action scale and the state's v_max entry (eq. 8)
     history_margin: float = 1.0  # m kept beyond r_s when storing scans, for the eq. 3 shift
+    # s, low-pass time constants of eq. 8's v and a estimated from odometry positions
+    # (perception/motion.py): a policy is trained on this estimate, so it runs with the same
+    velocity_tau: float = 0.1
+    accel_tau: float = 0.2
 
     def __post_init__(self) -> None:
         checks = {
@@ -40,6 +44,8 @@ class PerceptionConfig:
             "top_k": 1 <= self.top_k <= self.n_bins,
             "n_sample": self.n_sample >= 1,
             "max_speed": self.max_speed > 0,
+            "velocity_tau": self.velocity_tau >= 0,
+            "accel_tau": self.accel_tau >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -14,6 +14,7 @@ next episode) it is perceived from its last scan at the terminal pose, before th
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -21,6 +22,7 @@ import torch
 from torch import Tensor
 
 from dnav_ros.perception import (
+    MotionEstimator,
     Observation,
     PerceptionConfig,
     ScanHistory,
@@ -81,6 +83,8 @@ class NavEnv:
         self.gen = torch.Generator().manual_seed(seed)
         self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen)
         self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device)
+        # The policy sees v and a as estimated from odometry positions, as onboard (eq. 8).
+        self.motion = MotionEstimator(self.pcfg.velocity_tau, self.pcfg.accel_tau, math.inf, b)
         # Pose of each env's latest scan (its points stay in the LiDAR's buffers): terminal D_t.
         self.scan_rotation = self.vehicle.rotation.clone()
         self.scan_position = self.vehicle.odom_position.clone()
@@ -143,13 +147,15 @@ class NavEnv:
         )
 
     def _observe(self) -> Observation:
-        v = self.vehicle
+        position = self.vehicle.odom_position
+        # Episode time as the stamp: a new episode's first sample restarts its estimate.
+        self.motion.update(self.steps * self.cfg.dt, self._np(position))
         self.obs = observe(
             self.pcfg,
             self.history,
-            v.odom_position,
-            v.velocity,
-            v.acceleration,
+            position,
+            self._t(self.motion.velocity),
+            self._t(self.motion.acceleration),
             self.target,
             self.target_is_final,
         )
@@ -171,6 +177,7 @@ class NavEnv:
         first = self.targets[mask, 0]
         yaw = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
         self.vehicle.reset(mask, start, yaw)
+        self.motion.reset(envs)
         self.ring_stage[ids] = 0
         self.steps[ids] = 0
         self.commands[:, mask] = 0.0
@@ -368,6 +375,7 @@ class NavEnv:
             "world": self.world.snapshot(),
             "gen": self.gen.get_state(),
             "vehicle": _copy_state(self.vehicle),
+            "motion": _copy_state(self.motion),
             "history": _copy_state(self.history),
             "lidar": _copy_state(self.lidar),  # latest scans: terminal D_t reads them
             "env": _copy_state(self),
@@ -378,6 +386,7 @@ class NavEnv:
         self.gen.set_state(snap["gen"])
         parts = (
             (self.vehicle, "vehicle"),
+            (self.motion, "motion"),
             (self.history, "history"),
             (self.lidar, "lidar"),
             (self, "env"),
