@@ -11,7 +11,7 @@ import torch
 
 from dnav_ros.sim import kernels
 from dnav_ros.sim.config import LidarConfig, WorldConfig, load_scenario
-from dnav_ros.sim.lidar import Lidar, scan_pattern
+from dnav_ros.sim.lidar import Lidar, ray_order, scan_pattern
 from dnav_ros.sim.vehicle import attitude
 from dnav_ros.sim.world import World
 
@@ -104,6 +104,7 @@ def _cast(
         origins,
         rot,
         dirs,
+        np.arange(len(dirs)),
         np.ones(b, bool),
         *world.arrays(),
         world.cfg.size[2],
@@ -174,6 +175,7 @@ def test_culling_matches_brute_force(scenario: str) -> None:
             origins,
             rot,
             dirs,
+            ray_order(dirs, sectors) if sectors > 1 else np.arange(len(dirs)),
             np.ones(b, bool),
             *world.arrays(),
             cfg.world.size[2],
@@ -190,3 +192,27 @@ def test_culling_matches_brute_force(scenario: str) -> None:
     np.testing.assert_array_equal(out[1][1], out[64][1])
     np.testing.assert_allclose(out[1][0], out[64][0], atol=1e-6)
     assert out[64][1].mean() > 0.5
+
+
+def test_cast_order_does_not_change_the_scan() -> None:
+    """Rays are independent (noise and dropout hash the ray index): the sorted cast order gives
+    exactly the scan of the pattern's own order and of a random one."""
+    cfg = load_scenario("medium_dynamic")
+    world = World(cfg.world, 3, seed=2)
+    world.generate(np.arange(3))
+    origins = world.start + 0.4 * (world.goal - world.start)
+    rot = np.repeat(np.eye(3)[None], 3, 0)
+    dirs = scan_pattern(cfg.lidar, 7)
+    scans = []
+    for order in (np.arange(len(dirs)), ray_order(dirs, 64),
+                  np.random.default_rng(0).permutation(len(dirs))):
+        points = np.zeros((3, len(dirs), 3), np.float32)
+        valid = np.zeros((3, len(dirs)), bool)
+        kernels.cast_scans(origins, rot, dirs, order, np.ones(3, bool), *world.arrays(),
+                           cfg.world.size[2], 0.1, 10.0, 0.05, 0.1, np.uint64(9), 64, points,
+                           valid)
+        scans.append((points, valid))
+    assert 0.3 < scans[0][1].mean() < 0.95  # obstacles, floor and dropout all at work
+    for points, valid in scans[1:]:
+        np.testing.assert_array_equal(points, scans[0][0])
+        np.testing.assert_array_equal(valid, scans[0][1])

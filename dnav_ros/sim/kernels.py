@@ -205,6 +205,7 @@ def cast_scans(
     origins,
     rotations,
     dirs_body,
+    order,
     scan_mask,
     boxes,
     cylinders,
@@ -223,10 +224,12 @@ def cast_scans(
     """One LiDAR scan for every env with ``scan_mask``: body-frame points and validity.
 
     origins [B,3] sensor positions (world), rotations [B,3,3] body->world, dirs_body [N,3] unit
-    ray directions (body frame). A return needs min_range <= range < max_range; range noise is
-    applied along the ray (approximately Gaussian: a sum of three uniforms from one hash) and a
-    return is dropped with probability ``dropout``. out_points [B,N,3] float32 (zeros where
-    invalid) and out_valid [B,N] bool are written for the scanned envs only.
+    ray directions (body frame), cast in the sequence ``order`` [N] (any permutation gives the
+    same output; see :func:`~dnav_ros.sim.lidar.ray_order`). A return needs min_range <= range
+    < max_range; range noise is applied along the ray (approximately Gaussian: a sum of three
+    uniforms from one hash) and a return is dropped with probability ``dropout``. out_points
+    [B,N,3] float32 (zeros where invalid) and out_valid [B,N] bool are written for the scanned
+    envs only.
 
     Per env: obstacles within range are bucketed into azimuth sectors, each sector's list sorted
     by the obstacle's nearest possible horizontal distance, so a ray walks its sector front to
@@ -274,7 +277,7 @@ def cast_scans(
                     s1 = math.floor((az + half) * sector_scale)
                     lo[n_cand], span[n_cand] = s0 % n_sectors, min(s1 - s0 + 1, n_sectors)
                 n_cand += 1
-        order = np.argsort(near[:n_cand])
+        by_near = np.argsort(near[:n_cand])
         # 2) sector -> candidate rows (CSR, copied so a ray reads them contiguously).
         start = np.zeros(n_sectors + 1, np.int64)
         for c in range(n_cand):
@@ -290,7 +293,7 @@ def cast_scans(
         m_zhi = np.empty(start[n_sectors])
         m_circle = np.empty((start[n_sectors], 3))
         m_rows = np.empty((start[n_sectors], BOX_COLS))
-        for c in order:
+        for c in by_near:
             k, j = kind[c], index[c]
             src = arrays[k][b]
             zlo, zhi = z_extent(k, src, j)
@@ -305,7 +308,7 @@ def cast_scans(
                 fill[s] += 1
         # 3) rays.
         rot = rotations[b]
-        for i in range(n_rays):
+        for i in order:
             bx, by, bz = dirs_body[i, 0], dirs_body[i, 1], dirs_body[i, 2]
             dx = rot[0, 0] * bx + rot[0, 1] * by + rot[0, 2] * bz
             dy = rot[1, 0] * bx + rot[1, 1] * by + rot[1, 2] * bz
@@ -397,3 +400,34 @@ def surface_distance(positions, boxes, cylinders, spheres, capsules, ceiling, ou
                     continue
                 best = min(best, sdf(k, px, py, pz, arr, j))
         out[b] = best
+
+
+@nb.njit(cache=True, nogil=True)
+def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
+    """Rows first .. first + count - 1 of env b are movers offset .. offset + count - 1."""
+    for j in range(count):
+        m, row = offset + j, first + j
+        px, py = rows[b, row, 0], rows[b, row, 1]
+        dx, dy = target[b, m, 0] - px, target[b, m, 1] - py
+        dist = math.sqrt(dx * dx + dy * dy)
+        step = speed[b, m] * dt
+        arrived[b, m] = dist <= step
+        if dist <= step:
+            rows[b, row, 0], rows[b, row, 1] = target[b, m, 0], target[b, m, 1]
+        else:
+            f = step / max(dist, 1e-9)
+            rows[b, row, 0], rows[b, row, 1] = px + dx * f, py + dy * f
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def move_linear(boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
+    """One tick of the linear movers: each moves ``speed * dt`` straight toward its target
+    (landing on it, and flagged in ``arrived``, when that is closer). The first movers are the
+    boxes from row ``box_start``, the rest the cylinders from row ``cyl_start`` to the end;
+    their xy columns are updated in place. target [B,M,2], speed [B,M]. No fastmath: IEEE
+    semantics, like the numpy it replaced."""
+    n_env, n_mov = speed.shape
+    n_cyl = cylinders.shape[1] - cyl_start
+    for b in nb.prange(n_env):
+        _move_rows(boxes, b, box_start, n_mov - n_cyl, target, speed, dt, 0, arrived)
+        _move_rows(cylinders, b, cyl_start, n_cyl, target, speed, dt, n_mov - n_cyl, arrived)

@@ -224,23 +224,11 @@ class World:
         if resample.any():
             self.mover_speed[resample] = rng.uniform(*cfg.dynamic_speed, int(resample.sum()))
             self.mover_timer[resample] += cfg.speed_resample_s
-        pos = np.concatenate(
-            (self.boxes[:, self.lin_boxes, :2], self.cylinders[:, self.lin_cyl, :2]), axis=1
-        )
-        delta = self.mover_target - pos
-        dist = np.linalg.norm(delta, axis=-1)
-        step = self.mover_speed * dt
-        arrive = dist <= step
-        pos = np.where(
-            arrive[..., None],
-            self.mover_target,
-            pos + delta * (step / np.maximum(dist, 1e-9))[..., None],
-        )
+        arrive = np.empty(self.mover_speed.shape, bool)
+        kernels.move_linear(self.boxes, self.lin_boxes.start, self.cylinders, self.lin_cyl.start,
+                            self.mover_target, self.mover_speed, dt, arrive)
         if arrive.any():
             self.mover_target[arrive] = self._mover_targets(self.mover_anchor[arrive], rng)
-        nlb = self.nlin_boxes
-        self.boxes[:, self.lin_boxes, :2] = pos[:, :nlb]
-        self.cylinders[:, self.lin_cyl, :2] = pos[:, nlb:]
 
     def _advance_balls(
         self, dt: float, rng: np.random.Generator, uav_position: np.ndarray, uav_goal: np.ndarray
