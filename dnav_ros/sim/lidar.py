@@ -56,6 +56,15 @@ class Lidar:
         self.seed = seed
         self.points = np.zeros((batch_size, cfg.n_rays, 3), np.float32)
         self.valid = np.zeros((batch_size, cfg.n_rays), bool)
+        self._pattern: tuple[int, np.ndarray, np.ndarray] | None = None  # frame, dirs, order
+
+    def pattern(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """Ray directions of scan ``frame`` and their cast order (kept for the frame: the
+        first scans of new episodes are cast in the same tick)."""
+        if self._pattern is None or self._pattern[0] != frame:
+            dirs = scan_pattern(self.cfg, frame)
+            self._pattern = (frame, dirs, ray_order(dirs, self.cfg.n_sectors))
+        return self._pattern[1], self._pattern[2]
 
     def scan(
         self,
@@ -70,12 +79,12 @@ class Lidar:
         the other envs are left as they were)."""
         cfg = self.cfg
         key = np.uint64((self.seed * 0x9E3779B97F4A7C15 + frame * 0xD1B54A32D192ED03) & _MASK64)
-        dirs = scan_pattern(cfg, frame)
+        dirs, order = self.pattern(frame)
         kernels.cast_scans(
             np.ascontiguousarray(positions, dtype=np.float64),
             np.ascontiguousarray(rotations, dtype=np.float64),
             dirs,
-            ray_order(dirs, cfg.n_sectors),
+            order,
             np.ascontiguousarray(envs, dtype=bool),
             *world.arrays(),
             world.cfg.size[2],
