@@ -260,3 +260,25 @@ def test_policy_sees_velocity_estimated_from_odometry() -> None:
         assert torch.allclose(result.obs.state, expected, atol=1e-5)
     assert max(lag[:10]) > 0.2  # accelerating: the filtered estimate trails the truth
     assert lag[-1] < 0.05  # steady flight: it has caught up
+
+
+@pytest.mark.parametrize("scenario", ["medium_dynamic", "complex_dynamic"])
+def test_culled_scans_give_exactly_the_full_range_observations(scenario: str) -> None:
+    """Casting only as far as perception keeps points changes nothing the policy or the
+    rewards see (resets included), only the unused far returns."""
+    cfg = load_scenario(scenario)
+    envs = [NavEnv(cfg, batch_size=6, seed=4, full_range_scans=full) for full in (True, False)]
+    assert envs[1].lidar.max_range < envs[0].lidar.max_range
+    for env in envs:
+        env.reset()
+    gen = torch.Generator().manual_seed(0)
+    far_dropped = 0
+    for _ in range(80):
+        action = torch.rand(6, 3, generator=gen) * 2 - 1
+        results = [e.step(action) for e in envs]
+        for a, b in zip(results[0].obs, results[1].obs, strict=True):
+            assert torch.equal(a, b)
+        assert torch.equal(results[0].reward, results[1].reward)
+        assert torch.equal(results[0].done, results[1].done)
+        far_dropped += int(envs[0].lidar.valid.sum() - envs[1].lidar.valid.sum())
+    assert far_dropped > 0  # the culled scans did miss far returns

@@ -141,7 +141,8 @@ class SimBridgeNode(Node):
         scenario = load_scenario(cfg.scenario)
         if cfg.horizon:
             scenario = dataclasses.replace(scenario, horizon=cfg.horizon)
-        self.env = NavEnv(scenario, batch_size=1, seed=cfg.seed, device="cpu")
+        self.env = NavEnv(scenario, batch_size=1, seed=cfg.seed, device="cpu",
+                          full_range_scans=True)
         self.env.reset()
         self.dt = scenario.dt
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)

@@ -48,7 +48,8 @@ def _render(args: argparse.Namespace) -> int:
     from dnav_ros.sim.env import NavEnv
     from dnav_ros.sim.render import render
 
-    env = NavEnv(load_scenario(args.scenario), batch_size=1, seed=args.seed, device="cpu")
+    env = NavEnv(load_scenario(args.scenario), batch_size=1, seed=args.seed, device="cpu",
+                 full_range_scans=True)
     print(render(env, args.out, steps=args.steps, tick=args.tick))
     return 0
 

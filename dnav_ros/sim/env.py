@@ -69,7 +69,12 @@ class NavEnv:
         batch_size: int = 1,
         seed: int = 0,
         device: torch.device | str | None = None,
+        full_range_scans: bool = False,
     ) -> None:
+        """``full_range_scans``: cast the LiDAR to its max_range (what the sim_bridge
+        publishes). By default rays reach only as far as perception keeps points, r_s +
+        history_margin plus the largest range noise (3 sigma: it is bounded) and 1 cm for float32
+        rounding: the observations are exactly the same, the casts about a fifth cheaper."""
         self.cfg = cfg
         self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
         if self.pcfg.max_speed != cfg.vehicle.max_speed:
@@ -79,7 +84,9 @@ class NavEnv:
         self.seed = seed
         self.scan_every = cfg.scan_every
         self.world = World(cfg.world, b, seed)
-        self.lidar = Lidar(cfg.lidar, b, seed)
+        keep = self.pcfg.sensing_radius + self.pcfg.history_margin
+        cull = None if full_range_scans else keep + 3.0 * cfg.lidar.range_noise_std + 0.01
+        self.lidar = Lidar(cfg.lidar, b, seed, cull)
         self.gen = torch.Generator().manual_seed(seed)
         self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen)
         self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device)

@@ -51,9 +51,14 @@ def ray_order(dirs: np.ndarray, n_sectors: int) -> np.ndarray:
 class Lidar:
     """Scans B environments at once; output buffers are reused from call to call."""
 
-    def __init__(self, cfg: LidarConfig, batch_size: int, seed: int) -> None:
+    def __init__(
+        self, cfg: LidarConfig, batch_size: int, seed: int, cull_range: float | None = None
+    ) -> None:
+        """``cull_range``: cast rays only this far (if shorter than the sensor's max_range):
+        no return beyond it is found, as though out of range."""
         self.cfg = cfg
         self.seed = seed
+        self.max_range = cfg.max_range if cull_range is None else min(cfg.max_range, cull_range)
         self.points = np.zeros((batch_size, cfg.n_rays, 3), np.float32)
         self.valid = np.zeros((batch_size, cfg.n_rays), bool)
         self._pattern: tuple[int, np.ndarray, np.ndarray] | None = None  # frame, dirs, order
@@ -89,7 +94,7 @@ class Lidar:
             *world.arrays(),
             world.cfg.size[2],
             cfg.min_range,
-            cfg.max_range,
+            self.max_range,
             cfg.range_noise_std,
             cfg.dropout,
             key,
