@@ -209,6 +209,29 @@ def test_waypoints_path_and_zero_without_goal(ros, model):
     assert ros.spin_until(lambda: rig.status[-1]["active_target"] == "2")
 
 
+def test_lock_step_navigator_commands_only_once_it_can_navigate(ros, model):
+    """tick_source odom (a lock-step simulator): a tick without goal or cloud sends no command
+    (the simulator waits and offers the tick again) instead of a zero one that it would fly;
+    the same cloud stamp offered again is not a second scan."""
+    rig = Rig(ros, model, tick_source="odom")
+    assert ros.spin_until(lambda: sum(s["state"] == "no_goal" for s in rig.status) >= 3)
+    rig.send_goal()
+    assert ros.spin_until(lambda: sum(s["state"] == "no_cloud" for s in rig.status) >= 3)
+    assert not rig.cmds
+    points = np.random.default_rng(1).uniform(-4, 4, (500, 3)).astype(np.float32)
+    cloud = make_cloud(points, rig.header("body"))
+    rig.cloud_pub.publish(cloud)
+    assert ros.spin_until(lambda: bool(rig.cmds))
+    stamp = rig.cmds[0].header.stamp
+    assert ros.spin_until(lambda: rig.state_at(stamp) is not None)
+    assert rig.state_at(stamp) == "navigating"
+    head = int(rig.nav.core.history.head[0])
+    rig.cloud_pub.publish(cloud)  # offered again
+    n = len(rig.status)
+    assert ros.spin_until(lambda: len(rig.status) > n + 2)
+    assert int(rig.nav.core.history.head[0]) == head
+
+
 def test_bad_input_never_stops_the_node(ros, model):
     # A generous stale_timeout: what is judged here is the bad input, not a loaded machine's
     # odometry timer (staleness has its own test above).

@@ -39,6 +39,7 @@ SCENARIO, SEED = "empty", 0
 DOMAIN = own_domain(1)
 # Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
 HORIZON = 400
+TICKS_IN_STEP = 25  # ticks the DDS flight must match the in-process one exactly
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -134,6 +135,31 @@ def test_lock_step_closed_loop_runs_to_an_outcome(flight):
     assert 0.95 * ep["steps"] <= counts["/odom"] <= ep["steps"] + 2
     assert abs(counts["/cmd_vel"] - counts["/odom"]) <= 3
     assert abs(counts["/cloud"] - counts["/odom"] / 2) <= 3
+
+
+def test_lock_step_flight_is_the_simulators_own_closed_loop(flight):
+    """The whole onboard path over DDS -- cloud encoding, frames, pose lookup, motion estimate,
+    perception, policy, cmd_vel -- flies the episode the simulator flies with the same policy
+    in-process, tick for tick, until float rounding (quaternion vs matrix attitude) first puts
+    a point on the other side of a cell edge (shipped model, empty seed 0: after 36 ticks)."""
+    from dnav_ros.eval.evaluate import model_controller
+    from dnav_ros.policy import load_policy
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv
+
+    flown = np.load(flight["trajectory"])["trajectory"][:, :3]
+    policy = load_policy(flight["model"])
+    controller = model_controller(policy.module)
+    env = NavEnv(load_scenario(SCENARIO), policy.perception, batch_size=1, seed=SEED,
+                 device="cpu", full_range_scans=True)
+    obs = env.reset()
+    own = [env.vehicle.position[0].numpy().copy()]
+    with torch.inference_mode():
+        for _ in range(TICKS_IN_STEP - 1):
+            obs = env.step(controller(obs)).obs
+            own.append(env.vehicle.position[0].numpy().copy())
+    assert len(flown) >= TICKS_IN_STEP
+    np.testing.assert_allclose(np.asarray(own), flown[:TICKS_IN_STEP], atol=1e-4)
 
 
 def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):

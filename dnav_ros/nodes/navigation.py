@@ -238,7 +238,10 @@ class NavigatorCore:
 
     def on_cloud(self, now: float, stamp: float, frame_id: str, points: np.ndarray) -> bool:
         """One decoded cloud [N,3] float32 (NaN already dropped). Returns True when pushed; a
-        cloud newer than the newest odometry waits (up to ``pose_wait``) for its pose."""
+        cloud newer than the newest odometry waits (up to ``pose_wait``) for its pose. The same
+        stamp again (a simulator offering its tick once more) is no new scan: ignored."""
+        if stamp == self.cloud_stamp:
+            return False
         kind = self.frames.kind(frame_id, self.odom_frame)
         if kind is None:
             raise ValueError(

@@ -187,20 +187,23 @@ class SimBridgeNode(Node):
     def _header(self, frame: str) -> Header:
         return Header(stamp=seconds_stamp(self.sim_time), frame_id=frame)
 
-    def _publish_tick(self) -> None:
+    def _publish_tick(self, again: bool = False) -> None:
         """Everything the vehicle reports for the current tick; clock first, cloud before
-        odometry (a navigator ticking on odometry then has the tick's scan)."""
+        odometry (a navigator ticking on odometry then has the tick's scan). ``again``: the
+        same tick offered once more (targets included), the lock-step wait not restarted."""
         env, cfg, t = self.env, self.cfg, self.sim_time
         clock = Clock()
         clock.clock = seconds_stamp(t)
         self.clock_pub.publish(clock)
-        if t >= self.next_goal:
+        if again or t >= self.next_goal:
             self._publish_targets()
-            self.next_goal = t + 1.0
+            self.next_goal = max(self.next_goal, t + 1.0)
         if (int(env.steps[0]) + int(env.phase[0])) % env.scan_every == 0:  # scanned this tick
             points = env.lidar.points[0][env.lidar.valid[0]]
             self.cloud_pub.publish(make_cloud(points, self._header(cfg.body_frame), cfg.layout))
         self._publish_odom()
+        if again:
+            return
         if t >= self.next_marker:
             self.marker_pub.publish(self._markers())
             self.next_marker = t + cfg.marker_period
@@ -285,11 +288,12 @@ class SimBridgeNode(Node):
             return
         waited = time.monotonic() - self.waiting_since
         if waited > RESEND_AFTER and not self.resent:
-            # The first messages can beat discovery on the navigator's side: offer the tick's
-            # odometry once more (a duplicate stamp changes nothing there).
+            # The first messages can beat discovery on the navigator's side (each topic is
+            # matched on its own), and a navigator ticking on odometry sends no command while
+            # it lacks the goal or a cloud: offer the whole tick once more (duplicate stamps
+            # change nothing there).
             self.resent = True
-            self._publish_targets()
-            self._publish_odom()
+            self._publish_tick(again=True)
         elif waited > self.cfg.lock_step_timeout:
             self.get_logger().warning(
                 f"no cmd_vel for t={self.sim_time:.2f} s within {self.cfg.lock_step_timeout} s: "
