@@ -3,6 +3,8 @@
 import json
 import math
 
+import numpy as np
+import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -119,31 +121,32 @@ def test_kill_saves_a_resumable_checkpoint(tmp_path):
     assert (run / AGENT_STATE).exists()
 
 
-def test_success_is_a_truncation_for_learning():
-    """A success ends the simulated episode but is handed to skrl as a truncation (the return
-    bootstrapped); collisions stay terminal. With the option off, success is terminal."""
+def test_success_pays_the_learner_the_value_of_holding_at_the_goal():
+    """A success ends the simulated episode (a terminal); the learner's reward for that step
+    adds gamma (1 + R_g) / (1 - gamma), what eq. 13 would pay for staying at the goal. Other
+    envs' rewards, the simulator's own reward and its logged terms are untouched."""
     from dnav_ros.sim.config import load_scenario
     from dnav_ros.sim.env import NavEnv, toward_target
     from dnav_ros.train.skrl_adapter import SkrlNavEnv
+    from dnav_ros.train.trainer import success_hold_value
 
-    for bootstrap in (True, False):
-        env = SkrlNavEnv(NavEnv(load_scenario("empty"), batch_size=2, seed=3),
-                         success_bootstrap=bootstrap)
-        env.reset()
-        for _ in range(1500):
-            result = env._env.step(toward_target(env._env))
-            if result.episodes:
-                break
-        assert bool(result.episodes["success"].all()) and len(result.episodes["env"]) >= 1
-        arrived = result.episodes["env"]
-        assert bool(result.terminated[arrived].all())  # the simulator's own view
-        terminated, truncated = env.learning_signals(result)
-        assert terminated.shape == truncated.shape == (2, 1)
-        assert bool(truncated[arrived, 0].all()) is bootstrap
-        assert bool(terminated[arrived, 0].any()) is not bootstrap
-        others = torch.ones(2, dtype=torch.bool)
-        others[arrived] = False
-        assert not terminated[others].any() and not truncated[others].any()
+    sim = load_scenario("empty")
+    value = success_hold_value(TrainConfig(), sim)
+    assert value == pytest.approx(0.99 * (1.0 + sim.reward.goal) / 0.01)
+    env = SkrlNavEnv(NavEnv(sim, batch_size=2, seed=3), success_value=value)
+    env.reset()
+    for _ in range(1500):
+        result = env._env.step(toward_target(env._env))
+        if result.episodes:
+            break
+    arrived = result.episodes["env"][result.episodes["success"]]
+    assert len(arrived) >= 1 and bool(result.terminated[arrived].all())
+    learned = env.learning_reward(result)
+    np.testing.assert_allclose(learned[arrived], result.reward[arrived] + value, rtol=1e-6)
+    others = torch.ones(2, dtype=torch.bool)
+    others[arrived] = False
+    assert torch.equal(learned[others], result.reward[others])
+    assert torch.equal(SkrlNavEnv(env._env).learning_reward(result), result.reward)  # off
 
 
 def test_boolean_train_flags_parse():
@@ -153,7 +156,7 @@ def test_boolean_train_flags_parse():
 
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers(), argparse.ArgumentParser().add_subparsers())
-    args = parser.parse_args(["train", "--run", "r", "--success-bootstrap", "false"])
-    assert cli.train_config(args).success_bootstrap is False
+    args = parser.parse_args(["train", "--run", "r", "--success-hold", "false"])
+    assert cli.train_config(args).success_hold is False
     args = parser.parse_args(["train", "--run", "r"])
-    assert cli.train_config(args).success_bootstrap is True
+    assert cli.train_config(args).success_hold is True

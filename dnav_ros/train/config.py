@@ -28,11 +28,11 @@ class TrainConfig:
     entropy_loss_scale: float = 1e-3
     value_loss_scale: float = 1.0
     grad_norm_clip: float = 5.0
-    # Reaching the goal ends the simulated episode, but for learning it is a truncation (the
-    # return is bootstrapped), not a terminal: in the paper's NavRL/Isaac Sim setup the UAV
-    # keeps collecting eq. 13's +1 per step after arriving, whereas a terminal success would
-    # make hovering beside the goal out-earn arriving (README, Training). False: terminal.
-    success_bootstrap: bool = True
+    # Eq. 13 pays 1 + R_g on every step the UAV is at the goal (the paper's episodes go on
+    # there); ours end on arrival, so the learner is also paid what holding at the goal would
+    # have earned, gamma (1 + R_g) / (1 - gamma). Without it hovering beside the goal at +1 a
+    # step out-earns arriving (README, Training). False: success is a plain terminal.
+    success_hold: bool = True
     threads: int = 1  # torch/numba threads: on a shared 2-core machine more threads spin and
     # thrash (observed here: a 64-env observation 27x slower with 2 OpenMP threads under load)
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)

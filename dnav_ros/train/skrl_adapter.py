@@ -49,11 +49,11 @@ class EpisodeStats:
 class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
-    def __init__(self, env: NavEnv, success_bootstrap: bool = True) -> None:
-        """``success_bootstrap``: report reaching the goal to skrl as a truncation, so its
-        return is bootstrapped (TrainConfig.success_bootstrap)."""
+    def __init__(self, env: NavEnv, success_value: float = 0.0) -> None:
+        """``success_value``: added to the reward of a step that ends in success, for learning
+        only (TrainConfig.success_hold); the logged reward terms stay the simulator's."""
         super().__init__(env)
-        self.success_bootstrap = success_bootstrap
+        self.success_value = success_value
         self.layout = ObservationLayout(env.pcfg)
         self._observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,))
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (3,))
@@ -88,18 +88,22 @@ class SkrlNavEnv(Wrapper):
         info.setdefault("episode", {}).update(
             {f"Reward / {name}": term.mean() for name, term in result.terms.items()}
         )
-        terminated, truncated = self.learning_signals(result)
-        return self.layout.pack(result.obs), result.reward[:, None], terminated, truncated, info
+        return (
+            self.layout.pack(result.obs),
+            self.learning_reward(result)[:, None],
+            result.terminated[:, None],
+            result.truncated[:, None],
+            info,
+        )
 
-    def learning_signals(self, result: StepResult) -> tuple[Tensor, Tensor]:
-        """skrl's (terminated, truncated) [B,1]: the simulator's, except that a success is a
-        truncation when ``success_bootstrap`` is on."""
-        terminated, truncated = result.terminated, result.truncated
-        if self.success_bootstrap and result.episodes:
-            arrived = result.episodes["env"][result.episodes["success"]]
-            terminated, truncated = terminated.clone(), truncated.clone()
-            terminated[arrived], truncated[arrived] = False, True
-        return terminated[:, None], truncated[:, None]
+    def learning_reward(self, result: StepResult) -> Tensor:
+        """The step's reward [B] for the learner: the simulator's plus ``success_value`` where
+        the step ended in success."""
+        if not self.success_value or not result.episodes:
+            return result.reward
+        reward = result.reward.clone()
+        reward[result.episodes["env"][result.episodes["success"]]] += self.success_value
+        return reward
 
     def state(self) -> None:
         return None

@@ -30,7 +30,7 @@ from dnav_ros.config import to_dict
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint
-from dnav_ros.sim.config import load_scenario
+from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import TrainConfig
 from dnav_ros.train.skrl_adapter import PolicyValueModel, SkrlNavEnv
@@ -115,6 +115,13 @@ def set_threads(threads: int) -> None:
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
+def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
+    """What holding at the goal would earn after arriving, discounted: sum_k>=1 gamma^k (1 +
+    R_g) -- eq. 13's constant and goal terms on every later step (TrainConfig.success_hold)."""
+    gamma = tcfg.discount_factor
+    return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
+
+
 def build(
     tcfg: TrainConfig,
     run: Path,
@@ -137,7 +144,7 @@ def build(
     seed = tcfg.seed + skrl_config.torch.rank
     env = SkrlNavEnv(
         NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=seed, device=device),
-        success_bootstrap=tcfg.success_bootstrap,
+        success_value=success_hold_value(tcfg, sim) if tcfg.success_hold else 0.0,
     )
     torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
