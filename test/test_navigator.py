@@ -232,6 +232,26 @@ def test_lock_step_navigator_commands_only_once_it_can_navigate(ros, model):
     assert int(rig.nav.core.history.head[0]) == head
 
 
+def test_lock_step_command_is_never_older_than_its_odometry(ros, model):
+    """A lock-step simulator waits for the command of its tick: stamped with the odometry's
+    time when that is ahead of the node's clock (its /clock can lag)."""
+    rig = Rig(ros, model, tick_source="odom")
+    rig.send_goal()
+    points = np.random.default_rng(2).uniform(-4, 4, (500, 3)).astype(np.float32)
+    rig.cloud_pub.publish(make_cloud(points, rig.header("body")))
+    assert ros.spin_until(lambda: bool(rig.cmds))
+    rig.feeding = False
+    ahead = rig.header()
+    ahead.stamp.sec += 50
+    msg = Odometry(header=ahead, child_frame_id="body")
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = POSITION
+    msg.pose.pose.orientation.w = 1.0
+    rig.odom_pub.publish(msg)
+    due = ahead.stamp.sec + ahead.stamp.nanosec * 1e-9  # the node keeps stamps as float s
+    assert ros.spin_until(lambda: any(
+        abs(c.header.stamp.sec + c.header.stamp.nanosec * 1e-9 - due) < 1e-6 for c in rig.cmds))
+
+
 def test_bad_input_never_stops_the_node(ros, model):
     # A generous stale_timeout: what is judged here is the bad input, not a loaded machine's
     # odometry timer (staleness has its own test above).

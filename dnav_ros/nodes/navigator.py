@@ -8,6 +8,7 @@ out: bad input is reported (throttled) and the vehicle is told to hold still. Se
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -182,8 +183,8 @@ class NavigatorNode(Node):
         frame = self.core.odom_frame or ""
         # Never older than the odometry it was computed from: a lock-step simulator waits for
         # the command of its tick even if our /clock subscription lags behind its odometry.
-        odom_stamp = self.core.motion.stamp
-        stamp = seconds_stamp(now if odom_stamp is None else max(now, odom_stamp))
+        odom_stamp = float(self.core.motion.stamp[0])  # NaN before the first odometry
+        stamp = seconds_stamp(now if math.isnan(odom_stamp) else max(now, odom_stamp))
         cmd = TwistStamped()
         cmd.header.stamp, cmd.header.frame_id = stamp, frame
         cmd.twist.linear.x, cmd.twist.linear.y, cmd.twist.linear.z = (
