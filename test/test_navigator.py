@@ -210,9 +210,10 @@ def test_waypoints_path_and_zero_without_goal(ros, model):
 
 
 def test_lock_step_navigator_commands_only_once_it_can_navigate(ros, model):
-    """tick_source odom (a lock-step simulator): a tick without goal or cloud sends no command
-    (the simulator waits and offers the tick again) instead of a zero one that it would fly;
-    the same cloud stamp offered again is not a second scan."""
+    """tick_source odom (a lock-step simulator): before its first command, a tick without goal
+    or cloud sends none (the simulator waits and offers the tick again) instead of a zero one
+    that it would fly; the same cloud stamp offered again is not a second scan; afterwards a
+    hold is a zero command as usual."""
     rig = Rig(ros, model, tick_source="odom")
     assert ros.spin_until(lambda: sum(s["state"] == "no_goal" for s in rig.status) >= 3)
     rig.send_goal()
@@ -230,6 +231,10 @@ def test_lock_step_navigator_commands_only_once_it_can_navigate(ros, model):
     n = len(rig.status)
     assert ros.spin_until(lambda: len(rig.status) > n + 2)
     assert int(rig.nav.core.history.head[0]) == head
+    # Once commanding, a hold is a zero command again: a cancelled goal stops the vehicle.
+    rig.path_pub.publish(Path(header=rig.header()))
+    assert ros.spin_until(lambda: rig.cmds[-1].twist.linear.x == 0.0 and any(
+        rig.state_at(c.header.stamp) == "no_goal" for c in rig.cmds[-3:]))
 
 
 def test_lock_step_command_is_never_older_than_its_odometry(ros, model):

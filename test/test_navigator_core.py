@@ -70,6 +70,25 @@ def test_states_and_stale_inputs_stop_within_one_tick(policy):
     assert result.odom_age == pytest.approx(stale + 0.01)
 
 
+def test_an_odometry_gap_restarts_the_scan_history(policy):
+    """Scans on either side of a gap longer than stale_timeout are not differenced: the
+    history restarts from the next scan (all its frames that scan, zero saliency), as the
+    simulator's does at a new episode; shorter gaps keep it."""
+    core = make_core(policy, stale_timeout=0.3)
+    core.set_targets(np.array([[20.0, 0.0, 1.5]]), "")
+    for k in range(3):
+        feed(core, 0.1 * k, points=cloud(k))
+    assert core.tick(0.2).state == "navigating"
+    assert int(core.tick(0.2).obs.bin_saliency.count_nonzero()) > 0  # three different scans
+    feed(core, 0.45, points=cloud(5))  # 0.25 s gap: kept
+    assert int(core.tick(0.45).obs.bin_saliency.count_nonzero()) > 0
+    feed(core, 1.5, position=(30.0, 0.0, 1.5), points=cloud(6))  # 1.05 s gap: restarted
+    result = core.tick(1.5)
+    assert result.state == "navigating"
+    assert int(result.obs.bin_saliency.count_nonzero()) == 0
+    assert not core.motion.velocity.any()  # no velocity from differencing across the jump
+
+
 def test_goal_reached_latches_until_a_new_goal(policy):
     core = make_core(policy, goal_tolerance=0.5)
     core.set_targets(np.array([[1.0, 0.0, 1.5]]), "camera_init")

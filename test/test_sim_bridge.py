@@ -39,7 +39,9 @@ SCENARIO, SEED = "empty", 0
 DOMAIN = own_domain(1)
 # Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
 HORIZON = 400
-TICKS_IN_STEP = 25  # ticks the DDS flight must match the in-process one exactly
+# Lock-step ticks the DDS flight must match the in-process one for (36 with the shipped model:
+# margin for a later model whose first cell-edge float rounding comes sooner).
+MATCHED_TICKS = 25
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -155,11 +157,11 @@ def test_lock_step_flight_is_the_simulators_own_closed_loop(flight):
     obs = env.reset()
     own = [env.vehicle.position[0].numpy().copy()]
     with torch.inference_mode():
-        for _ in range(TICKS_IN_STEP - 1):
+        for _ in range(MATCHED_TICKS - 1):
             obs = env.step(controller(obs)).obs
             own.append(env.vehicle.position[0].numpy().copy())
-    assert len(flown) >= TICKS_IN_STEP
-    np.testing.assert_allclose(np.asarray(own), flown[:TICKS_IN_STEP], atol=1e-4)
+    assert len(flown) >= MATCHED_TICKS
+    np.testing.assert_allclose(np.asarray(own), flown[:MATCHED_TICKS], atol=1e-4)
 
 
 def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
@@ -195,8 +197,7 @@ def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
                 return pending or (core.cloud_stamp is not None
                                    and abs(core.cloud_stamp - stamp) < 1e-6)
             if topic == "/odom":
-                return (core.motion.stamp is not None and abs(core.motion.stamp - stamp) < 1e-6
-                        and nav.ticks > ticks)
+                return abs(float(core.motion.stamp[0]) - stamp) < 1e-6 and nav.ticks > ticks
             return core.targets is not None
 
         while len(replayed) < n_compare and (due := player.due_at()) is not None:

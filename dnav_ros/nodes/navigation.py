@@ -210,6 +210,7 @@ class NavigatorCore:
         self.motion.reset()
         self.poses.clear()
         self.odom_received = self.cloud_received = None
+        self.cloud_stamp = None
         self.pending = None
 
     def on_odom(
@@ -227,6 +228,11 @@ class NavigatorCore:
             raise ValueError(f"odometry with a non-finite pose or zero quaternion: {values}")
         if self.odom_received is not None and now < self.odom_received:
             self.reset_inputs()
+        elif stamp - float(self.motion.stamp[0]) > self.cfg.stale_timeout:
+            # Scans on either side of an odometry gap are not differenced (eq. 6) any more than
+            # positions are: the history starts again from the next scan, as a new episode's
+            # does in the simulator (a sim_bridge puts such a gap between episodes).
+            self.history = ScanHistory(self.pcfg)
         rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
         self.motion.update(stamp, position, twist_world)

@@ -37,7 +37,7 @@ CLOUD_GRACE = 1.25  # periods from a cloud tick to the fallback timer tick
 CLOUD_SPACING = 0.9  # periods at least between two cloud ticks
 ODOM_WATCHDOG = 1.5  # odom mode: periods without odometry before the timer ticks
 TIMER_SLACK = 1e-4  # s: a check this close to the due time ticks (timer jitter)
-NOT_READY = ("no_goal", "no_odometry", "no_cloud")  # odom mode: no command yet (see _tick)
+NOT_READY = ("no_goal", "no_odometry", "no_cloud")  # odom mode: no first command yet (_tick)
 
 
 class NavigatorNode(Node):
@@ -68,6 +68,7 @@ class NavigatorNode(Node):
         self.cloud_in: float | None = None  # perf_counter at the last cloud callback's entry
         self.cloud_to_cmd_ms: float | None = None  # that callback -> its cmd_vel published
         self.ticks = 0
+        self.commanded = False  # a cmd_vel has been published (odom mode: see _tick)
         self.get_logger().info(
             f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
         )
@@ -190,12 +191,14 @@ class NavigatorNode(Node):
         cmd.twist.linear.x, cmd.twist.linear.y, cmd.twist.linear.z = (
             float(v) for v in result.velocity
         )
-        # A lock-step simulator waits for this command and offers the tick again: one that
-        # arrived before our goal or first cloud (topics are discovered one by one) would
-        # otherwise be flown as a zero command, and the run would depend on discovery order.
-        waiting = self.cfg.tick_source == "odom" and result.state in NOT_READY
-        if not waiting:
+        # A lock-step simulator waits for the first command and offers the tick again: one
+        # sent before our goal or first cloud arrived (topics are discovered one by one) would
+        # be flown as a zero command, and the run would depend on discovery order. Once
+        # commanding, a hold is always sent (a cancelled goal must stop the vehicle).
+        starting = self.cfg.tick_source == "odom" and not self.commanded
+        if not (starting and result.state in NOT_READY):
             self.cmd_pub.publish(cmd)  # first: everything below is for people, not the vehicle
+            self.commanded = True
         if from_input and self.cloud_in is not None and self.cfg.tick_source == "timer":
             self.cloud_to_cmd_ms = (time.perf_counter() - self.cloud_in) * 1e3
         self.ticks += 1

@@ -43,6 +43,9 @@ from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
 
 MODES = ("sim", "replay")
 RESEND_AFTER = 1.0  # s (wall) of lock-step silence before the tick's odometry is sent again
+# s of simulated time inserted between episodes: longer than any navigator's stale_timeout, so
+# its velocity estimate and scan history restart instead of differencing across the teleport.
+EPISODE_GAP = 1.0
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -145,6 +148,7 @@ class SimBridgeNode(Node):
                           full_range_scans=True)
         self.env.reset()
         self.dt = scenario.dt
+        self.episode_gaps = 0.0  # s of EPISODE_GAP inserted so far
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.cloud_pub = self.create_publisher(PointCloud2, "cloud", qos_profile_sensor_data)
         self.odom_pub = self.create_publisher(Odometry, "odom", qos_profile_sensor_data)
@@ -174,9 +178,11 @@ class SimBridgeNode(Node):
 
     @property
     def sim_time(self) -> float:
-        return self.env.tick * self.dt
+        return self.env.tick * self.dt + self.episode_gaps
 
     def _new_episode(self) -> None:
+        if self.episode:  # a clock gap: the navigator restarts its estimates (no teleport jump)
+            self.episode_gaps += EPISODE_GAP
         self.trajectory = [self.env.vehicle.position[0].numpy().copy()]
         self.min_distance = math.inf
         self.episode_ticks = 0

@@ -28,7 +28,7 @@ class PerceptionConfig:
     max_speed: float = 3.0  # v_max, m/s: action scale and the state's v_max entry (eq. 8)
     history_margin: float = 1.0  # m kept beyond r_s when storing scans, for the eq. 3 shift
     # s, low-pass time constants of eq. 8's v and a estimated from odometry positions
-    # (perception/motion.py): a policy is trained on this estimate, so it runs with the same
+    # (perception/motion.py): a policy is trained on this estimate, so it flies with the same
     velocity_tau: float = 0.1
     accel_tau: float = 0.2
 

@@ -43,7 +43,7 @@ def scan_pattern(cfg: LidarConfig, frame: int) -> np.ndarray:
 def ray_order(dirs: np.ndarray, n_sectors: int) -> np.ndarray:
     """Ray indices by body azimuth sector, then elevation: the kernel casts them in this
     order, so that (the attitude being near level) consecutive rays walk the same candidate
-    list with similar outcomes -- about 10 % faster than the pattern's own scattered order."""
+    list with similar outcomes -- 14-18 % faster than the pattern's own scattered order."""
     sector = np.floor((np.arctan2(dirs[:, 1], dirs[:, 0]) + np.pi) * (n_sectors / (2 * np.pi)))
     return np.lexsort((dirs[:, 2], sector))
 

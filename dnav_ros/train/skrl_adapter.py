@@ -50,8 +50,8 @@ class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
     def __init__(self, env: NavEnv, success_value: float = 0.0) -> None:
-        """``success_value``: added to the reward of a step that ends in success, for learning
-        only (TrainConfig.success_hold); the logged reward terms stay the simulator's."""
+        """``success_value``: added to the reward of a step that pays R_g, for learning only
+        (TrainConfig.success_hold); the logged reward terms stay the simulator's."""
         super().__init__(env)
         self.success_value = success_value
         self.layout = ObservationLayout(env.pcfg)
@@ -98,12 +98,10 @@ class SkrlNavEnv(Wrapper):
 
     def learning_reward(self, result: StepResult) -> Tensor:
         """The step's reward [B] for the learner: the simulator's plus ``success_value`` where
-        the step ended in success."""
-        if not self.success_value or not result.episodes:
+        the step paid R_g (arrival, after the crossing where that is required)."""
+        if not self.success_value:
             return result.reward
-        reward = result.reward.clone()
-        reward[result.episodes["env"][result.episodes["success"]]] += self.success_value
-        return reward
+        return result.reward + self.success_value * (result.terms["goal"] > 0)
 
     def state(self) -> None:
         return None
