@@ -156,7 +156,7 @@ def test_boolean_train_flags_parse():
 
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers(), argparse.ArgumentParser().add_subparsers())
-    args = parser.parse_args(["train", "--run", "r", "--success-hold", "false"])
+    args = parser.parse_args(["train", "--run", "r", "--no-success-hold"])
     assert cli.train_config(args).success_hold is False
     args = parser.parse_args(["train", "--run", "r"])
     assert cli.train_config(args).success_hold is True

@@ -412,10 +412,10 @@ def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
         dist = math.sqrt(dx * dx + dy * dy)
         step = speed[b, m] * dt
         arrived[b, m] = dist <= step
-        if dist <= step:
+        if arrived[b, m]:
             rows[b, row, 0], rows[b, row, 1] = target[b, m, 0], target[b, m, 1]
-        else:
-            f = step / max(dist, 1e-9)
+        else:  # dist > step >= 0
+            f = step / dist
             rows[b, row, 0], rows[b, row, 1] = px + dx * f, py + dy * f
 
 

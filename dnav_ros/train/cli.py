@@ -33,17 +33,10 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
             continue  # --stage above: a choice, not a free string
         p.add_argument(
             "--" + field.name.replace("_", "-"), default=None, help=f"default {field.default!r}",
-            type=_flag if isinstance(field.default, bool) else type(field.default),
+            **({"action": argparse.BooleanOptionalAction} if isinstance(field.default, bool)
+               else {"type": type(field.default)}),
         )
     p.set_defaults(func=_train)
-
-
-def _flag(text: str) -> bool:
-    """A boolean option's value (``bool("false")`` would be True)."""
-    words = {"true": True, "on": True, "1": True, "false": False, "off": False, "0": False}
-    if text.lower() not in words:
-        raise argparse.ArgumentTypeError(f"expected true or false, not {text!r}")
-    return words[text.lower()]
 
 
 def train_config(args: argparse.Namespace) -> TrainConfig:
