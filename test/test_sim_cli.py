@@ -54,3 +54,12 @@ def test_bench_sim_prints_one_json_line(capsys: pytest.CaptureFixture[str]) -> N
     report = json.loads(lines[0])
     assert report["envs"] == 4 and report["rays_per_scan"] == 500
     assert report["env_steps_per_s"] > 0 and report["sim_only_env_steps_per_s"] > 0
+
+
+def test_bench_sim_with_workers_reports_all_of_them(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "sim", "--envs", "4", "--workers", "2", "--steps", "3", "--repeats", "2",
+            "--rays", "500", "--json"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["workers"] == 2 and report["envs"] == 4
+    assert report["env_steps_per_cpu_s"] > 0 and report["sim_only_env_steps_per_s"] > 0

@@ -72,6 +72,13 @@ def test_smoke_training_run(tmp_path):
     assert load_policy(tmp_path / "m.pt", pcfg).module is not None
 
 
+def test_training_with_simulator_workers(tmp_path):
+    tcfg = TrainConfig(scenario="empty", envs=4, timesteps=16, rollouts=16, mini_batches=4,
+                       log_seconds=0.0, sim_workers=2)
+    _, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run"))
+    assert extra["step"] == 16 and extra["train"]["sim_workers"] == 2
+
+
 def test_resume_keeps_the_runs_own_settings(tmp_path):
     """`dnav train --run R --resume` continues R to the length (and stage) it was started
     with; flags given with it still win."""

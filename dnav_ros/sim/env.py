@@ -35,7 +35,7 @@ from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
 from dnav_ros.sim.lidar import Lidar
 from dnav_ros.sim.vehicle import Vehicle
-from dnav_ros.sim.world import World
+from dnav_ros.sim.world import World, batch_seed
 
 METRICS = ("success", "collision", "out_of_bounds", "timeout", "reached_goal", "crossed")
 
@@ -70,11 +70,17 @@ class NavEnv:
         seed: int = 0,
         device: torch.device | str | None = None,
         full_range_scans: bool = False,
+        env_offset: int = 0,
     ) -> None:
         """``full_range_scans``: cast the LiDAR to its max_range (what the sim_bridge
         publishes). By default rays reach only as far as perception keeps points, r_s +
         history_margin plus the largest range noise (3 sigma: it is bounded) and 1 cm for float32
-        rounding: the observations are exactly the same, the casts about a fifth cheaper."""
+        rounding: the observations are exactly the same, the casts about a fifth cheaper.
+
+        ``env_offset``: the global index of the first env when this batch is one worker's share
+        of a larger one (:class:`~dnav_ros.sim.parallel.ParallelNavEnv`): world layouts and the
+        scan stagger follow the global index, the batch's other random streams are its own
+        (:func:`~dnav_ros.sim.world.batch_seed`)."""
         self.cfg = cfg
         self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
         if self.pcfg.max_speed != cfg.vehicle.max_speed:
@@ -83,11 +89,12 @@ class NavEnv:
         self.device = torch.device(device) if device is not None else default_device()
         self.seed = seed
         self.scan_every = cfg.scan_every
-        self.world = World(cfg.world, b, seed)
+        self.world = World(cfg.world, b, seed, env_offset)
         keep = self.pcfg.sensing_radius + self.pcfg.history_margin
         cull = None if full_range_scans else keep + 3.0 * cfg.lidar.range_noise_std + 0.01
-        self.lidar = Lidar(cfg.lidar, b, seed, cull)
-        self.gen = torch.Generator().manual_seed(seed)
+        own_seed = batch_seed(seed, env_offset)
+        self.lidar = Lidar(cfg.lidar, b, own_seed, cull)
+        self.gen = torch.Generator().manual_seed(own_seed)
         self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen)
         self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device)
         # The policy sees v and a as estimated from odometry positions, as onboard (eq. 8).
@@ -104,7 +111,7 @@ class NavEnv:
         self.ring_stage = np.zeros((b, n_rings), np.int64)  # 0, 1 (first checkpoint), 2 (crossed)
         self.steps = np.zeros(b, np.int64)
         # Scans are staggered over the envs so each tick casts about B / scan_every of them.
-        self.phase = np.arange(b) % self.scan_every
+        self.phase = (env_offset + np.arange(b)) % self.scan_every
         self.tick = 0
         self.commands = torch.zeros(3, b, 3, device=dev)  # v_cmd at t, t-1, t-2 (eq. 12)
         self.prev_accel = torch.zeros(b, 3, device=dev)
@@ -285,6 +292,9 @@ class NavEnv:
             terms,
             episodes,
         )
+
+    def close(self) -> None:
+        """Nothing to release (the same call stops a ParallelNavEnv's workers)."""
 
     # --------------------------------------------------------------------------- internals
     def _crossings(

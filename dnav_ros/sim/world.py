@@ -11,7 +11,10 @@ kind, every env the same counts:
 
 Each episode's layout comes from its own generator seeded with (seed, env, episode), so an
 episode is reproducible whatever the other environments do; obstacle motion draws from one
-world-wide generator seeded with the seed, so a run is reproducible as a whole.
+world-wide generator seeded with the seed, so a run is reproducible as a whole. A batch that is
+one worker's share of a larger one (:mod:`dnav_ros.sim.parallel`) numbers its envs from
+``env_offset``, so its layouts are those of the whole batch, and seeds its motion stream with
+:func:`batch_seed`.
 """
 
 from __future__ import annotations
@@ -28,13 +31,24 @@ from dnav_ros.sim.config import WorldConfig
 _PARK_Z = -10.0  # a waiting ball sits below the floor: no ray reaches it, nothing collides
 
 
-class World:
-    """Obstacle geometry and motion state of B environments."""
+def batch_seed(seed: int, env_offset: int) -> int:
+    """Seed of a batch's own random streams (obstacle motion, vehicle randomisation, LiDAR
+    noise): the seed itself for a whole batch, one drawn from (seed, env_offset) for a worker's
+    share, so that no two shares repeat each other's streams."""
+    if env_offset == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, env_offset]).generate_state(1, np.uint64)[0])
 
-    def __init__(self, cfg: WorldConfig, batch_size: int, seed: int) -> None:
+
+class World:
+    """Obstacle geometry and motion state of B environments (global env indices
+    env_offset .. env_offset + B - 1)."""
+
+    def __init__(self, cfg: WorldConfig, batch_size: int, seed: int, env_offset: int = 0) -> None:
         self.cfg = cfg
         self.batch_size = batch_size
         self.seed = seed
+        self.env_offset = env_offset
         b = batch_size
         self.n_static_boxes = cfg.n_static // 2
         self.n_static_cyl = cfg.n_static - self.n_static_boxes
@@ -61,7 +75,7 @@ class World:
         self.ball_travelled = np.zeros((b, cfg.n_balls))
         self.ball_wait = np.zeros((b, cfg.n_balls))
         self.episode = np.zeros(b, np.int64)
-        self.rng = np.random.default_rng([seed, 0x5EED])
+        self.rng = np.random.default_rng([batch_seed(seed, env_offset), 0x5EED])
 
     # ------------------------------------------------------------------ slices of the row arrays
     @property
@@ -88,7 +102,7 @@ class World:
     def generate(self, envs: np.ndarray) -> None:
         """Lay out a new episode for each env index in ``envs``."""
         for b in envs.tolist():
-            rng = np.random.default_rng([self.seed, b, int(self.episode[b])])
+            rng = np.random.default_rng([self.seed, self.env_offset + b, int(self.episode[b])])
             self.episode[b] += 1
             self._generate_one(b, rng)
 

@@ -35,6 +35,10 @@ class TrainConfig:
     success_hold: bool = True
     threads: int = 1  # torch/numba threads: on a shared 2-core machine more threads spin and
     # thrash (observed here: a 64-env observation 27x slower with 2 OpenMP threads under load)
+    # Simulator worker processes (sim/parallel.py, CPU only), each a NavEnv of envs / sim_workers
+    # on one thread: 2 on a 2-core machine overlaps the simulator's Python with its kernels
+    # (docs/simulator.md). 1: one NavEnv in the training process.
+    sim_workers: int = 1
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
 

@@ -16,6 +16,7 @@ from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv, StepResult
+from dnav_ros.sim.parallel import ParallelNavEnv
 from dnav_ros.train.layout import ObservationLayout
 
 
@@ -49,7 +50,7 @@ class EpisodeStats:
 class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
-    def __init__(self, env: NavEnv, success_value: float = 0.0) -> None:
+    def __init__(self, env: NavEnv | ParallelNavEnv, success_value: float = 0.0) -> None:
         """``success_value``: added to the reward of a step that pays R_g, for learning only
         (TrainConfig.success_hold); the logged reward terms stay the simulator's."""
         super().__init__(env)
@@ -110,7 +111,7 @@ class SkrlNavEnv(Wrapper):
         return None
 
     def close(self) -> None:
-        return None
+        self._env.close()
 
 
 class PolicyValueModel(GaussianMixin, DeterministicMixin, Model):

@@ -31,7 +31,7 @@ from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint
 from dnav_ros.sim.config import SimConfig, load_scenario
-from dnav_ros.sim.env import NavEnv
+from dnav_ros.sim.parallel import make_env
 from dnav_ros.train.config import TrainConfig
 from dnav_ros.train.skrl_adapter import PolicyValueModel, SkrlNavEnv
 
@@ -143,7 +143,7 @@ def build(
         device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
     seed = tcfg.seed + skrl_config.torch.rank
     env = SkrlNavEnv(
-        NavEnv(sim, pcfg, batch_size=tcfg.envs, seed=seed, device=device),
+        make_env(sim, pcfg, tcfg.envs, seed, device, workers=tcfg.sim_workers),
         success_value=success_hold_value(tcfg, sim) if tcfg.success_hold else 0.0,
     )
     torch.manual_seed(seed)

@@ -1,0 +1,282 @@
+"""NavEnv's reset and step with its B environments split over worker processes.
+
+A 256-env NavEnv step runs its ray casting and perception in compiled kernels on every core,
+but about a third of it is Python and small tensor ops (resets, world motion, rewards, the
+glue between kernels), during which the other cores idle, and the kernels' own parallel launches
+cost their share too. Worker processes, each a NavEnv of its share of the envs on one thread,
+overlap all of it (docs/simulator.md has the measurements).
+
+The results travel through shared-memory tensors allocated here (observation, reward, done
+flags, reward terms); a pipe per worker carries the commands and the few finished episodes.
+A worker's envs keep their global indices (``NavEnv(env_offset=...)``), so every episode's world
+layout is the one a single NavEnv of the same seed would lay out; the batches' other random
+streams (vehicle randomisation, obstacle motion, LiDAR noise) are per worker, so a run is
+reproducible for a given (seed, workers). CPU only: on CUDA a single NavEnv keeps its state on
+the device.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import signal
+import traceback
+import weakref
+from collections.abc import Callable, Iterator, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+from torch import Tensor
+
+from dnav_ros.perception import Observation, PerceptionConfig
+from dnav_ros.sim.config import SimConfig
+from dnav_ros.sim.env import NavEnv, StepResult, default_device
+from dnav_ros.sim.rewards import TERMS
+
+# Below this many envs per worker the pipes' round trip outweighs the overlap.
+MIN_ENVS_PER_WORKER = 32
+
+
+def default_workers(batch_size: int, device: torch.device | str | None = None) -> int:
+    """Worker processes for a batch: one per CPU core this process may use, each with at least
+    MIN_ENVS_PER_WORKER envs; 1 (a plain NavEnv, no workers) on CUDA."""
+    device = torch.device(device) if device is not None else default_device()
+    if device.type != "cpu":
+        return 1
+    return max(1, min(len(os.sched_getaffinity(0)), batch_size // MIN_ENVS_PER_WORKER))
+
+
+def make_env(
+    cfg: SimConfig,
+    perception: PerceptionConfig | None = None,
+    batch_size: int = 1,
+    seed: int = 0,
+    device: torch.device | str | None = None,
+    workers: int | None = None,
+) -> NavEnv | ParallelNavEnv:
+    """A NavEnv, or a ParallelNavEnv when ``workers`` (default: :func:`default_workers`) > 1."""
+    workers = default_workers(batch_size, device) if workers is None else workers
+    if workers <= 1:
+        return NavEnv(cfg, perception, batch_size, seed, device)
+    if torch.device(device or "cpu").type != "cpu":
+        raise ValueError("simulator workers run on the CPU; use workers=1 on CUDA")
+    return ParallelNavEnv(cfg, perception, batch_size, seed, workers)
+
+
+def _observation_buffers(p: PerceptionConfig, b: int) -> Observation:
+    t, k, s = p.history, p.top_k, p.n_sample
+    return Observation(
+        depth=torch.zeros(b, t, p.n_elevation, p.n_azimuth),
+        points=torch.zeros(b, k, t, s, 3),
+        point_mask=torch.zeros(b, k, t, s, dtype=torch.bool),
+        state=torch.zeros(b, p.state_dim),
+        psi0=torch.zeros(b),
+        top_bins=torch.zeros(b, k, dtype=torch.long),
+        bin_saliency=torch.zeros(b, p.n_bins_elevation, p.n_bins_azimuth),
+    )
+
+
+class _Shared:
+    """The shared-memory tensors: actions in; observation, reward, flags, terms out."""
+
+    def __init__(self, pcfg: PerceptionConfig, b: int) -> None:
+        self.action = torch.zeros(b, 3).share_memory_()
+        self.obs = Observation(*(x.share_memory_() for x in _observation_buffers(pcfg, b)))
+        self.reward = torch.zeros(b).share_memory_()
+        self.flags = torch.zeros(3, b, dtype=torch.bool).share_memory_()  # done, term., trunc.
+        self.terms = torch.zeros(len(TERMS), b).share_memory_()
+
+    def write(self, envs: slice, obs: Observation, result: StepResult | None = None) -> None:
+        for buffer, value in zip(self.obs, obs, strict=True):
+            buffer[envs] = value
+        if result is not None:
+            self.reward[envs] = result.reward
+            for row, flag in enumerate((result.done, result.terminated, result.truncated)):
+                self.flags[row, envs] = flag
+            for row, name in enumerate(TERMS):
+                self.terms[row, envs] = result.terms[name]
+
+
+@contextlib.contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """One numba and one OpenMP thread in the processes started inside: the variables are
+    read when numba and torch load, before ``_serve`` runs (a worker's numba pool of one
+    thread launches no helper thread per kernel)."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
+    os.environ.update(dict.fromkeys(_THREAD_VARIABLES, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                del os.environ[k]
+            else:
+                os.environ[k] = v
+
+
+_THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _serve(
+    conn: Connection, cfg: SimConfig, pcfg: PerceptionConfig, seed: int, lo: int, hi: int,
+    shared: _Shared,
+) -> None:
+    """A worker: NavEnv of envs lo..hi-1 on one thread, answering the parent's commands."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    torch.set_num_threads(1)
+    envs = slice(lo, hi)
+    try:
+        env = NavEnv(cfg, pcfg, hi - lo, seed, device="cpu", env_offset=lo)
+        conn.send(("ok", None))
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+        return
+    while True:
+        try:
+            command, arg = conn.recv()  # inside: a message that cannot be unpickled is reported
+            if command == "close":
+                conn.send(("ok", None))
+                return
+            if command == "reset":
+                shared.write(envs, env.reset())
+                reply: Any = None
+            elif command == "step":
+                result = env.step(shared.action[envs])
+                shared.write(envs, result.obs, result)
+                reply = {k: v.numpy() for k, v in result.episodes.items()}
+                if reply:
+                    reply["env"] = reply["env"] + lo
+            else:  # "call"
+                function, args = arg
+                reply = function(env, *args)
+            conn.send(("ok", reply))
+        except EOFError:  # the parent is gone
+            return
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+
+
+def _shutdown(conns: list[Connection], procs: list[Any]) -> None:
+    for conn in conns:
+        with contextlib.suppress(OSError):  # a worker that died has closed its end
+            conn.send(("close", None))
+    for proc in procs:
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join()
+
+
+class ParallelNavEnv:
+    """NavEnv's ``reset``/``step`` (auto-reset, batched tensors) over B envs split into
+    ``workers`` contiguous shares, each a NavEnv in its own process on one CPU thread.
+
+    Steps return copies, so results stay valid after the next step. No snapshot/restore and no
+    access to the workers' state beyond :meth:`call`; ``close`` (or leaving a ``with`` block,
+    or garbage collection) stops the workers.
+    """
+
+    def __init__(
+        self,
+        cfg: SimConfig,
+        perception: PerceptionConfig | None = None,
+        batch_size: int = 1,
+        seed: int = 0,
+        workers: int = 2,
+    ) -> None:
+        if not 1 <= workers <= batch_size:
+            raise ValueError(f"workers must be in 1..batch_size ({batch_size}), not {workers}")
+        self.cfg = cfg
+        self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
+        self.batch_size = batch_size
+        self.seed = seed
+        self.device = torch.device("cpu")
+        self.workers = workers
+        self._shared = _Shared(self.pcfg, batch_size)
+        bounds = np.linspace(0, batch_size, workers + 1).round().astype(int).tolist()
+        self.shares = list(itertools.pairwise(bounds))
+        # spawn, not fork: the parent's numba/OpenMP thread pools do not survive a fork.
+        ctx = mp.get_context("spawn")
+        self._conns: list[Connection] = []
+        self._procs: list[Any] = []
+        with _single_threaded_children():
+            for lo, hi in self.shares:
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(
+                    target=_serve, args=(child, cfg, self.pcfg, seed, lo, hi, self._shared),
+                    name=f"dnav-sim-{lo}-{hi}", daemon=True,
+                )
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+        self._close = weakref.finalize(self, _shutdown, self._conns, self._procs)
+        self._gather()  # each worker has built its NavEnv (or reports why not)
+
+    def _gather(self) -> list[Any]:
+        replies, errors = [], []
+        for (lo, hi), conn in zip(self.shares, self._conns, strict=True):
+            try:
+                status, reply = conn.recv()
+            except EOFError:
+                status, reply = "error", "the worker process died"
+            if status == "error":
+                errors.append(f"simulator worker for envs {lo}..{hi - 1}:\n{reply}")
+            replies.append(reply)
+        if errors:
+            self.close()
+            raise RuntimeError("\n".join(errors))
+        return replies
+
+    def _all(self, command: str, arg: Any = None) -> list[Any]:
+        if not self._close.alive:
+            raise RuntimeError("ParallelNavEnv is closed")
+        for conn in self._conns:
+            conn.send((command, arg))
+        return self._gather()
+
+    def reset(self) -> Observation:
+        """Start a new episode in every env and return the first observation."""
+        self._all("reset")
+        return Observation(*(x.clone() for x in self._shared.obs))
+
+    def step(self, action: Tensor) -> StepResult:
+        """NavEnv.step over all the shares at once."""
+        shared = self._shared
+        shared.action.copy_(action.detach())
+        episodes = _merge([e for e in self._all("step") if e])
+        done, terminated, truncated = shared.flags.clone()
+        return StepResult(
+            Observation(*(x.clone() for x in shared.obs)),
+            shared.reward.clone(),
+            done,
+            terminated,
+            truncated,
+            {name: shared.terms[row].clone() for row, name in enumerate(TERMS)},
+            episodes,
+        )
+
+    def call(self, function: Callable[..., Any], *args: Any) -> list[Any]:
+        """``function(env, *args)`` in every worker at once (a module-level function, since it
+        is pickled), with that worker's NavEnv; the results in share order."""
+        return self._all("call", (function, args))
+
+    def close(self) -> None:
+        self._close()
+
+    def __enter__(self) -> ParallelNavEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _merge(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Tensor]:
+    """The workers' finished episodes as one NavEnv-style dict, in env order."""
+    if not parts:
+        return {}
+    return {k: torch.from_numpy(np.concatenate([p[k] for p in parts])) for k in parts[0]}
