@@ -248,11 +248,16 @@ def _sample_frame(points, count, offset, point_bin, rank, out, mask, total, memb
         d = dx * dx + dy * dy + dz * dz
         if d >= best_d[r, s - 1]:
             continue
-        q = s - 1  # insertion into the sorted S nearest; equal distances keep point order
-        while q > 0 and best_d[r, q - 1] > d:
-            best_d[r, q] = best_d[r, q - 1]
-            best_i[r, q] = best_i[r, q - 1]
-            q -= 1
+        # Insertion into the sorted S nearest after every entry <= d (equal distances keep
+        # point order): the slot by counting and the shift without a data-dependent exit, which
+        # mispredicted on most insertions.
+        q = 0
+        for p in range(s - 1):
+            q += best_d[r, p] <= d
+        for p in range(s - 1, 0, -1):
+            if p > q:
+                best_d[r, p] = best_d[r, p - 1]
+                best_i[r, p] = best_i[r, p - 1]
         best_d[r, q] = d
         best_i[r, q] = i
     for r in range(k):
