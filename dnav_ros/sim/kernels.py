@@ -34,9 +34,12 @@ _EPS = 1e-9
 _TWO_PI = 2.0 * math.pi
 # fastmath without "ninf": the kernels use inf as "no hit".
 _JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
+# The per-ray and per-primitive helpers are inlined into the kernels at numba's IR level, not left
+# to LLVM: the same casts, 7 % faster (measured on the 256-env medium_dynamic scan).
+_HELPER = {"inline": "always", **_JIT}
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def _slab(o, d, h, tnear, tfar):
     """Clip the interval (tnear, tfar) to the slab |o + t d| <= h; empty -> tnear > tfar."""
     if abs(d) < _EPS:
@@ -47,7 +50,7 @@ def _slab(o, d, h, tnear, tfar):
     return max(tnear, t1), min(tfar, t2)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def _entry(tnear, tfar):
     """First positive t of a convex interval (the exit point when the origin is inside)."""
     if tnear > tfar or tfar <= _EPS:
@@ -55,7 +58,7 @@ def _entry(tnear, tfar):
     return tnear if tnear > _EPS else tfar
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def ray_box(ox, oy, oz, dx, dy, dz, rows, i):
     """First t > 0 where the ray meets a yawed box (slab test in the box frame); inf if none."""
     c, s = rows[i, 6], rows[i, 7]
@@ -66,7 +69,7 @@ def ray_box(ox, oy, oz, dx, dy, dz, rows, i):
     return _entry(tnear, tfar)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i):
     """Vertical capped cylinder = infinite cylinder intersected with the slab z0 <= z <= z1."""
     px, py = ox - rows[i, 0], oy - rows[i, 1]
@@ -89,7 +92,7 @@ def ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i):
     return _entry(tnear, tfar)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def _sphere_t(px, py, pz, dx, dy, dz, r):
     """Unit-direction ray from p (relative to the centre) against a sphere of radius r."""
     b = px * dx + py * dy + pz * dz
@@ -100,13 +103,13 @@ def _sphere_t(px, py, pz, dx, dy, dz, r):
     return _entry(-b - sq, -b + sq)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def ray_sphere(ox, oy, oz, dx, dy, dz, rows, i):
     """Unit-direction ray against a sphere."""
     return _sphere_t(ox - rows[i, 0], oy - rows[i, 1], oz - rows[i, 2], dx, dy, dz, rows[i, 3])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def ray_capsule(ox, oy, oz, dx, dy, dz, rows, i):
     """Unit-direction ray against a capsule (a thin wire): the swept cylinder, then the end caps."""
     bax, bay, baz = rows[i, 3] - rows[i, 0], rows[i, 4] - rows[i, 1], rows[i, 5] - rows[i, 2]
@@ -135,7 +138,7 @@ def ray_capsule(ox, oy, oz, dx, dy, dz, rows, i):
     )
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def footprint(kind, rows, i):
     """(cx, cy, r_xy): a horizontal circle containing the primitive's footprint."""
     if kind == 0:
@@ -148,7 +151,7 @@ def footprint(kind, rows, i):
     return rows[i, 0] + hx, rows[i, 1] + hy, math.sqrt(hx * hx + hy * hy) + rows[i, 6]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def z_extent(kind, rows, i):
     """(z_min, z_max) of a primitive."""
     if kind == 0:
@@ -160,7 +163,7 @@ def z_extent(kind, rows, i):
     return min(rows[i, 2], rows[i, 5]) - rows[i, 6], max(rows[i, 2], rows[i, 5]) + rows[i, 6]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def _hit(kind, ox, oy, oz, dx, dy, dz, rows, i):
     if kind == 0:
         return ray_box(ox, oy, oz, dx, dy, dz, rows, i)
@@ -171,7 +174,7 @@ def _hit(kind, ox, oy, oz, dx, dy, dz, rows, i):
     return ray_capsule(ox, oy, oz, dx, dy, dz, rows, i)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def _splitmix(x):
     """Counter-based hash: noise that depends only on (seed, tick, env, ray), not on threads."""
     x = x + np.uint64(0x9E3779B97F4A7C15)
@@ -180,7 +183,7 @@ def _splitmix(x):
     return x ^ (x >> np.uint64(31))
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def fast_atan2(y, x):
     """atan2 to within 1e-5 rad, a few times cheaper than libm's on this CPU (one per ray)."""
     ax, ay = abs(x), abs(y)
@@ -355,7 +358,7 @@ def cast_scans(
             out_points[b, i, 2] = bz * t
 
 
-@nb.njit(**_JIT)
+@nb.njit(**_HELPER)
 def sdf(kind, px, py, pz, rows, i):
     """Signed distance from a point to a primitive's surface (negative inside)."""
     if kind == 0:
