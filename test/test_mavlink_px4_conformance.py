@@ -418,7 +418,8 @@ def test_main_entry_point_with_params_file() -> None:
                 seen.append(proc.stdout.readline())
         assert "max_horizontal_speed=3.0" in seen[-1]
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10.0) == 0
+        status = proc.wait(timeout=10.0)
+        assert status == 0, proc.stdout.read()  # what the node printed while stopping
     finally:
         if proc.poll() is None:
             proc.kill()
