@@ -6,6 +6,7 @@ from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 
@@ -34,6 +35,12 @@ def run_node(
         spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        # Ctrl-C shuts the context down from rclpy's signal handler; if that lands while the
+        # executor builds its wait set, spin raises this instead of ExternalShutdownException
+        # (seen once in ~300 starts). Only an error while the context is still up is one.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
