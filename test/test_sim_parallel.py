@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import torch
 from dnav_ros.sim.config import load_scenario
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.sim.parallel import ParallelNavEnv, default_workers, make_env
+from dnav_ros.sim.rewards import TERMS
 
 
 def _scenario():
@@ -42,7 +44,7 @@ def test_workers_step_exactly_as_their_shares_in_process() -> None:
                 assert torch.equal(getattr(got, field), expected)
             for a, *b in zip(got.obs, *(w.obs for w in want), strict=True):
                 assert torch.equal(a, torch.cat(b))
-            assert got.terms.keys() == want[0].terms.keys()
+            assert list(got.terms) == list(want[0].terms) == list(TERMS)
             for name, value in got.terms.items():
                 assert torch.equal(value, torch.cat([w.terms[name] for w in want]))
             ended = [(w.episodes, lo) for w, (lo, _) in zip(want, shares, strict=True)
@@ -83,6 +85,18 @@ def test_a_worker_error_is_raised_with_its_traceback_and_closes_the_pool() -> No
     assert "ValueError: no such thing" in str(info.value)
     with pytest.raises(RuntimeError, match="closed"):
         par.reset()
+    assert not any(p.is_alive() for p in par._procs)
+
+
+def test_a_dead_worker_is_reported_and_the_pool_closed() -> None:
+    par = ParallelNavEnv(_scenario(), batch_size=4, seed=0, workers=2)
+    par.reset()
+    os.kill(par._procs[1].pid, signal.SIGKILL)
+    par._procs[1].join()
+    with pytest.raises(RuntimeError, match=r"envs 2\.\.3:\nthe worker process died"):
+        par.step(torch.zeros(4, 3))
+    with pytest.raises(RuntimeError, match="closed"):
+        par.step(torch.zeros(4, 3))
     assert not any(p.is_alive() for p in par._procs)
 
 

@@ -72,11 +72,25 @@ def test_smoke_training_run(tmp_path):
     assert load_policy(tmp_path / "m.pt", pcfg).module is not None
 
 
-def test_training_with_simulator_workers(tmp_path):
+def test_training_with_simulator_workers(tmp_path, monkeypatch):
+    from dnav_ros.sim.parallel import ParallelNavEnv
+    from dnav_ros.train import trainer
+
+    built = []
+
+    def make_env(*args, **kwargs):
+        built.append(trainer_make_env(*args, **kwargs))
+        return built[-1]
+
+    trainer_make_env = trainer.make_env
+    monkeypatch.setattr(trainer, "make_env", make_env)
     tcfg = TrainConfig(scenario="empty", envs=4, timesteps=16, rollouts=16, mini_batches=4,
                        log_seconds=0.0, sim_workers=2)
     _, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run"))
     assert extra["step"] == 16 and extra["train"]["sim_workers"] == 2
+    (env,) = built
+    assert isinstance(env, ParallelNavEnv) and env.workers == 2
+    assert not any(p.is_alive() for p in env._procs)  # train() stopped its workers
 
 
 def test_resume_keeps_the_runs_own_settings(tmp_path):

@@ -77,8 +77,8 @@ def _bench(args: argparse.Namespace) -> int:
     env = make_env(cfg, batch_size=args.envs, seed=args.seed, workers=args.workers)
     parallel = isinstance(env, ParallelNavEnv)
 
-    def cpu_seconds() -> float:  # this process's, or all the workers' (the parent only waits)
-        return sum(env.call(_cpu_seconds)) if parallel else time.process_time()
+    def cpu_seconds() -> float:  # this process's, plus its workers'
+        return time.process_time() + (sum(env.call(_cpu_seconds)) if parallel else 0.0)
 
     gen = torch.Generator().manual_seed(args.seed)
     env.reset()

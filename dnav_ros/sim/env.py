@@ -289,7 +289,7 @@ class NavEnv:
             done_t,
             self._t(terminated, torch.bool),
             self._t(truncated, torch.bool),
-            terms,
+            {name: terms[name] for name in rewards.TERMS},  # one order, as the log shows them
             episodes,
         )
 

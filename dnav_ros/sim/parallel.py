@@ -62,8 +62,8 @@ def make_env(
     workers = default_workers(batch_size, device) if workers is None else workers
     if workers <= 1:
         return NavEnv(cfg, perception, batch_size, seed, device)
-    if torch.device(device or "cpu").type != "cpu":
-        raise ValueError("simulator workers run on the CPU; use workers=1 on CUDA")
+    if (torch.device(device) if device is not None else default_device()).type != "cpu":
+        raise ValueError("simulator workers run on the CPU; use workers=1 (or device='cpu')")
     return ParallelNavEnv(cfg, perception, batch_size, seed, workers)
 
 
@@ -215,7 +215,11 @@ class ParallelNavEnv:
                 self._conns.append(parent)
                 self._procs.append(proc)
         self._close = weakref.finalize(self, _shutdown, self._conns, self._procs)
-        self._gather()  # each worker has built its NavEnv (or reports why not)
+        try:
+            self._gather()  # each worker has built its NavEnv (or reports why not)
+        except BaseException:
+            self.close()
+            raise
 
     def _gather(self) -> list[Any]:
         replies, errors = [], []
@@ -228,16 +232,27 @@ class ParallelNavEnv:
                 errors.append(f"simulator worker for envs {lo}..{hi - 1}:\n{reply}")
             replies.append(reply)
         if errors:
-            self.close()
             raise RuntimeError("\n".join(errors))
         return replies
 
     def _all(self, command: str, arg: Any = None) -> list[Any]:
+        """Send ``command`` to every worker and collect the replies. Any failure on the way
+        (a worker's error or death, an interrupt while waiting) closes the pool: replies left
+        unread would otherwise answer the next command."""
         if not self._close.alive:
             raise RuntimeError("ParallelNavEnv is closed")
-        for conn in self._conns:
-            conn.send((command, arg))
-        return self._gather()
+        try:
+            for (lo, hi), conn in zip(self.shares, self._conns, strict=True):
+                try:
+                    conn.send((command, arg))
+                except OSError:  # its end of the pipe is gone with it
+                    raise RuntimeError(
+                        f"simulator worker for envs {lo}..{hi - 1}:\nthe worker process died"
+                    ) from None
+            return self._gather()
+        except BaseException:
+            self.close()
+            raise
 
     def reset(self) -> Observation:
         """Start a new episode in every env and return the first observation."""

@@ -185,7 +185,7 @@ def build(
         timesteps=tcfg.timesteps,
         headless=True,
         disable_progressbar=True,  # our log line carries steps/s, return and success instead
-        close_environment_at_exit=False,  # the env holds no resources; no atexit logging
+        close_environment_at_exit=False,  # train() closes it (simulator workers); no atexit log
     )
     return agent, env, trainer_cfg, pcfg, ncfg
 
@@ -233,6 +233,7 @@ def train(
             print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
         finally:
             agent.save_run()  # also on Ctrl-C / kill: the run stays exportable and resumable
+            env.close()  # stops the simulator's worker processes, if any
     return run / CHECKPOINT
 
 
