@@ -31,7 +31,7 @@ def test_workers_step_exactly_as_their_shares_in_process() -> None:
         first = par.reset()
         expect = [env.reset() for env in local]
         for got, *want in zip(first, *expect, strict=True):
-            assert torch.equal(got, torch.cat(want))
+            assert got.dtype == want[0].dtype and torch.equal(got, torch.cat(want))
         gen = torch.Generator().manual_seed(0)
         finished = 0
         for _ in range(150):

@@ -33,6 +33,20 @@ class Observation(NamedTuple):
     bin_saliency: Tensor
 
 
+def observation_shapes(cfg: PerceptionConfig) -> Observation:
+    """Each field's shape for one env (the batch axis left out): what observe returns per env."""
+    t, k, s = cfg.history, cfg.top_k, cfg.n_sample
+    return Observation(
+        depth=(t, cfg.n_elevation, cfg.n_azimuth),
+        points=(k, t, s, 3),
+        point_mask=(k, t, s),
+        state=(cfg.state_dim,),
+        psi0=(),
+        top_bins=(k,),
+        bin_saliency=(cfg.n_bins_elevation, cfg.n_bins_azimuth),
+    )
+
+
 def observe(
     cfg: PerceptionConfig,
     history: ScanHistory,

@@ -23,9 +23,10 @@ import os
 import signal
 import traceback
 import weakref
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import torch
@@ -33,6 +34,7 @@ import torch.multiprocessing as mp
 from torch import Tensor
 
 from dnav_ros.perception import Observation, PerceptionConfig
+from dnav_ros.perception.observation import observation_shapes
 from dnav_ros.sim.config import SimConfig
 from dnav_ros.sim.env import NavEnv, StepResult, default_device
 from dnav_ros.sim.rewards import TERMS
@@ -59,25 +61,22 @@ def make_env(
     workers: int | None = None,
 ) -> NavEnv | ParallelNavEnv:
     """A NavEnv, or a ParallelNavEnv when ``workers`` (default: :func:`default_workers`) > 1."""
+    device = torch.device(device) if device is not None else default_device()
     workers = default_workers(batch_size, device) if workers is None else workers
     if workers <= 1:
         return NavEnv(cfg, perception, batch_size, seed, device)
-    if (torch.device(device) if device is not None else default_device()).type != "cpu":
+    if device.type != "cpu":
         raise ValueError("simulator workers run on the CPU; use workers=1 (or device='cpu')")
     return ParallelNavEnv(cfg, perception, batch_size, seed, workers)
 
 
+# Observation field dtypes (observe's): float32 except the sample mask and the Top-K bin ids.
+_DTYPES = Observation(*([torch.float32] * 7))._replace(point_mask=torch.bool, top_bins=torch.long)
+
+
 def _observation_buffers(p: PerceptionConfig, b: int) -> Observation:
-    t, k, s = p.history, p.top_k, p.n_sample
-    return Observation(
-        depth=torch.zeros(b, t, p.n_elevation, p.n_azimuth),
-        points=torch.zeros(b, k, t, s, 3),
-        point_mask=torch.zeros(b, k, t, s, dtype=torch.bool),
-        state=torch.zeros(b, p.state_dim),
-        psi0=torch.zeros(b),
-        top_bins=torch.zeros(b, k, dtype=torch.long),
-        bin_saliency=torch.zeros(b, p.n_bins_elevation, p.n_bins_azimuth),
-    )
+    return Observation(*(torch.zeros(b, *shape, dtype=dtype)
+                         for shape, dtype in zip(observation_shapes(p), _DTYPES, strict=True)))
 
 
 class _Shared:
@@ -101,24 +100,10 @@ class _Shared:
                 self.terms[row, envs] = result.terms[name]
 
 
-@contextlib.contextmanager
-def _single_threaded_children() -> Iterator[None]:
-    """One numba and one OpenMP thread in the processes started inside: the variables are
-    read when numba and torch load, before ``_serve`` runs (a worker's numba pool of one
-    thread launches no helper thread per kernel)."""
-    saved = {k: os.environ.get(k) for k in _THREAD_VARIABLES}
-    os.environ.update(dict.fromkeys(_THREAD_VARIABLES, "1"))
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                del os.environ[k]
-            else:
-                os.environ[k] = v
-
-
-_THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")
+# One numba and one OpenMP thread in the worker processes: the variables are read when numba and
+# torch load, before _serve runs (a numba pool of one thread launches no helper per kernel).
+# patch.dict sets them for the spawns only and restores the parent's environment after.
+_SINGLE_THREADED = dict.fromkeys(("NUMBA_NUM_THREADS", "OMP_NUM_THREADS"), "1")
 
 
 def _serve(
@@ -203,7 +188,7 @@ class ParallelNavEnv:
         ctx = mp.get_context("spawn")
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
-        with _single_threaded_children():
+        with mock.patch.dict(os.environ, _SINGLE_THREADED):
             for lo, hi in self.shares:
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(

@@ -12,20 +12,17 @@ import torch
 from torch import Tensor
 
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.perception.observation import Observation
+from dnav_ros.perception.observation import Observation, observation_shapes
+
+POLICY_INPUTS = ("depth", "points", "point_mask", "state")  # the Observation fields packed
 
 
 class ObservationLayout:
     """Shapes and offsets of depth | points | point_mask | state in the flat vector."""
 
     def __init__(self, cfg: PerceptionConfig) -> None:
-        t, k, s = cfg.history, cfg.top_k, cfg.n_sample
-        self.shapes = {
-            "depth": (t, cfg.n_elevation, cfg.n_azimuth),
-            "points": (k, t, s, 3),
-            "point_mask": (k, t, s),
-            "state": (cfg.state_dim,),
-        }
+        shapes = observation_shapes(cfg)
+        self.shapes = {name: getattr(shapes, name) for name in POLICY_INPUTS}
         self.sizes = {name: math.prod(shape) for name, shape in self.shapes.items()}
         self.size = sum(self.sizes.values())
 
