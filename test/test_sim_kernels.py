@@ -103,7 +103,7 @@ def _cast(
     kernels.cast_scans(
         origins,
         rot,
-        dirs,
+        np.ascontiguousarray(dirs.T),
         np.arange(len(dirs)),
         np.ones(b, bool),
         *world.arrays(),
@@ -174,7 +174,7 @@ def test_culling_matches_brute_force(scenario: str) -> None:
         kernels.cast_scans(
             origins,
             rot,
-            dirs,
+            np.ascontiguousarray(dirs.T),
             ray_order(dirs, sectors) if sectors > 1 else np.arange(len(dirs)),
             np.ones(b, bool),
             *world.arrays(),
@@ -208,9 +208,9 @@ def test_cast_order_does_not_change_the_scan() -> None:
                   np.random.default_rng(0).permutation(len(dirs))):
         points = np.zeros((3, len(dirs), 3), np.float32)
         valid = np.zeros((3, len(dirs)), bool)
-        kernels.cast_scans(origins, rot, dirs, order, np.ones(3, bool), *world.arrays(),
-                           cfg.world.size[2], 0.1, 10.0, 0.05, 0.1, np.uint64(9), 64, points,
-                           valid)
+        kernels.cast_scans(origins, rot, np.ascontiguousarray(dirs.T), order, np.ones(3, bool),
+                           *world.arrays(), cfg.world.size[2], 0.1, 10.0, 0.05, 0.1,
+                           np.uint64(9), 64, points, valid)
         scans.append((points, valid))
     assert 0.3 < scans[0][1].mean() < 0.95  # obstacles, floor and dropout all at work
     for points, valid in scans[1:]:

@@ -64,11 +64,13 @@ class Lidar:
         self._pattern: tuple[int, np.ndarray, np.ndarray] | None = None  # frame, dirs, order
 
     def pattern(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
-        """Ray directions of scan ``frame`` and their cast order (kept for the frame: the
-        first scans of new episodes are cast in the same tick)."""
+        """Ray directions of scan ``frame`` as the kernel takes them ([3,N], one row per
+        axis) and their cast order; kept for the frame (the first scans of new episodes are
+        cast in the same tick)."""
         if self._pattern is None or self._pattern[0] != frame:
             dirs = scan_pattern(self.cfg, frame)
-            self._pattern = (frame, dirs, ray_order(dirs, self.cfg.n_sectors))
+            order = ray_order(dirs, self.cfg.n_sectors)
+            self._pattern = (frame, np.ascontiguousarray(dirs.T), order)
         return self._pattern[1], self._pattern[2]
 
     def scan(
