@@ -37,7 +37,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 # fastmath without "nnan"/"ninf": inf marks empty sample slots and bins already taken.
 JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 EDGE_TOLERANCE = 1e-6  # rad: about float32 resolution; see _cells_frame
-_PARALLEL_FRAMES = 8  # below this many frames a parallel launch costs more than it saves
+_PARALLEL_FRAMES = 8  # below this many items a parallel launch costs more than it saves
 
 
 def wanted(points: Tensor, compiled: bool | None) -> bool:
@@ -179,16 +179,19 @@ def _counts(points: Tensor, counts: Tensor | None) -> np.ndarray:
     return np.minimum(counts.numpy(), n)
 
 
-def _launch(
-    frames_kernel: Callable[..., None], parallel_kernel: Callable[..., None], frames: int,
+def launch(
+    serial_kernel: Callable[..., None], parallel_kernel: Callable[..., None], items: int,
     args: tuple,
 ) -> None:
-    """Small batches (the onboard B = 1) in the calling thread; larger ones in one chunk of
-    frames per numba thread."""
-    if frames < _PARALLEL_FRAMES or nb.get_num_threads() == 1:
-        frames_kernel(0, frames, *args)
+    """Run ``serial_kernel(lo, hi, *args)`` over items 0 .. items - 1 (frames, envs) in the
+    calling thread for small batches (the onboard B = 1) or a single numba thread (each
+    simulator worker), else ``parallel_kernel(chunks, *args)``: one chunk of items per thread.
+    The serial call also skips the parallel launch's code path, measurably slower even on one
+    thread."""
+    if items < _PARALLEL_FRAMES or nb.get_num_threads() == 1:
+        serial_kernel(0, items, *args)
     else:
-        parallel_kernel(min(nb.get_num_threads(), frames), *args)
+        parallel_kernel(min(nb.get_num_threads(), items), *args)
 
 
 def grid(
@@ -209,7 +212,7 @@ def grid(
     args = (points.numpy(), _counts(points, counts), offsets.float().numpy(),
             np.cos(beta).astype(np.float32), np.sin(beta).astype(np.float32), consts, ints,
             cell_bin, depth, point_bin)
-    _launch(_grid_frames, _grid_parallel, b * t, args)
+    launch(_grid_frames, _grid_parallel, b * t, args)
     return torch.from_numpy(depth[..., : h * w].reshape(b, t, h, w)), torch.from_numpy(point_bin)
 
 
@@ -317,7 +320,7 @@ def sample(
     mask = np.empty((b, t, k, s), np.bool_)
     args = (points.numpy(), _counts(points, counts), offsets.float().numpy(), point_bin.numpy(),
             ranks, out, mask)
-    _launch(_sample_frames, _sample_parallel, b * t, args)
+    launch(_sample_frames, _sample_parallel, b * t, args)
     return torch.from_numpy(out), torch.from_numpy(mask)
 
 
@@ -487,7 +490,7 @@ def store(
     b = points_body.shape[0]
     args = (points_body.float().numpy(), _valid(valid, b), rotation.float().numpy(),
             keep_radius**2, far, slot.numpy(), fill.numpy(), points.numpy(), counts.numpy())
-    _launch(_store_frames, _store_parallel, b, args)
+    launch(_store_frames, _store_parallel, b, args)
 
 
 @nb.njit(**JIT)

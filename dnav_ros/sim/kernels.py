@@ -23,6 +23,8 @@ import os
 import numba as nb
 import numpy as np
 
+from dnav_ros.perception.kernels import launch
+
 if "NUMBA_THREADING_LAYER" not in os.environ:
     # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
     # kernels and tensor ops alternate, as they do every tick: the test suite ran 5x slower.
@@ -359,27 +361,52 @@ def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling, 
              out_points[b], out_valid[b])
 
 
+@nb.njit(**_JIT)
+def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
+               spheres, capsules, ceiling, min_range, max_range, noise_std, dropout, key,
+               n_sectors, out_points, out_valid):
+    """The scans of envs lo .. hi - 1 (those with ``scan_mask``)."""
+    arrays = (boxes, cylinders, spheres, capsules)
+    counts = np.array([a.shape[1] for a in arrays])
+    for b in range(lo, hi):
+        if scan_mask[b]:
+            _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling,
+                      min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
+                      out_valid)
+
+
 @nb.njit(parallel=True, **_JIT)
+def _cast_parallel(chunks, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
+                   spheres, capsules, ceiling, min_range, max_range, noise_std, dropout, key,
+                   n_sectors, out_points, out_valid):
+    n_env = out_valid.shape[0]
+    for c in nb.prange(chunks):
+        _cast_envs(c * n_env // chunks, (c + 1) * n_env // chunks, origins, rotations,
+                   dirs_body, order, scan_mask, boxes, cylinders, spheres, capsules, ceiling,
+                   min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
+                   out_valid)
+
+
 def cast_scans(
-    origins,
-    rotations,
-    dirs_body,
-    order,
-    scan_mask,
-    boxes,
-    cylinders,
-    spheres,
-    capsules,
-    ceiling,
-    min_range,
-    max_range,
-    noise_std,
-    dropout,
-    key,
-    n_sectors,
-    out_points,
-    out_valid,
-):
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    dirs_body: np.ndarray,
+    order: np.ndarray,
+    scan_mask: np.ndarray,
+    boxes: np.ndarray,
+    cylinders: np.ndarray,
+    spheres: np.ndarray,
+    capsules: np.ndarray,
+    ceiling: float,
+    min_range: float,
+    max_range: float,
+    noise_std: float,
+    dropout: float,
+    key: np.uint64,
+    n_sectors: int,
+    out_points: np.ndarray,
+    out_valid: np.ndarray,
+) -> None:
     """One LiDAR scan for every env with ``scan_mask``: body-frame points and validity.
 
     origins [B,3] sensor positions (world), rotations [B,3,3] body->world, dirs_body [3,N] unit
@@ -402,13 +429,10 @@ def cast_scans(
     and last are branch-free and vectorise over the rays in index order, which with the
     direction rows contiguous made the cast 1.6x faster than one branchy loop per ray.
     """
-    arrays = (boxes, cylinders, spheres, capsules)
-    counts = np.array([a.shape[1] for a in arrays])
-    for b in nb.prange(out_valid.shape[0]):
-        if scan_mask[b]:
-            _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling,
-                      min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
-                      out_valid)
+    launch(_cast_envs, _cast_parallel, len(out_valid), (
+        origins, rotations, dirs_body, order, scan_mask, boxes, cylinders, spheres, capsules,
+        ceiling, min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
+        out_valid))
 
 
 @nb.njit(**_HELPER)
