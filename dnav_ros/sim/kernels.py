@@ -462,14 +462,10 @@ def sdf(kind, px, py, pz, rows, i):
     return math.sqrt(ex * ex + ey * ey + ez * ez) - rows[i, 6]
 
 
-@nb.njit(parallel=True, **_JIT)
-def surface_distance(positions, boxes, cylinders, spheres, capsules, ceiling, out):
-    """out[b] = distance from positions[b] to the nearest true surface, floor and ceiling included.
-
-    Obstacles whose footprint circle is farther than the best distance so far are skipped.
-    """
+@nb.njit(**_JIT)
+def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, ceiling, out):
     arrays = (boxes, cylinders, spheres, capsules)
-    for b in nb.prange(positions.shape[0]):
+    for b in range(lo, hi):
         px, py, pz = positions[b, 0], positions[b, 1], positions[b, 2]
         best = min(pz, ceiling - pz)
         for k in range(4):
@@ -480,6 +476,31 @@ def surface_distance(positions, boxes, cylinders, spheres, capsules, ceiling, ou
                     continue
                 best = min(best, sdf(k, px, py, pz, arr, j))
         out[b] = best
+
+
+@nb.njit(parallel=True, **_JIT)
+def _surface_parallel(chunks, positions, boxes, cylinders, spheres, capsules, ceiling, out):
+    n = positions.shape[0]
+    for c in nb.prange(chunks):
+        _surface_distances(c * n // chunks, (c + 1) * n // chunks, positions, boxes, cylinders,
+                           spheres, capsules, ceiling, out)
+
+
+def surface_distance(
+    positions: np.ndarray,
+    boxes: np.ndarray,
+    cylinders: np.ndarray,
+    spheres: np.ndarray,
+    capsules: np.ndarray,
+    ceiling: float,
+    out: np.ndarray,
+) -> None:
+    """out[b] = distance from positions[b] to the nearest true surface, floor and ceiling included.
+
+    Obstacles whose footprint circle is farther than the best distance so far are skipped.
+    """
+    launch(_surface_distances, _surface_parallel, len(positions),
+           (positions, boxes, cylinders, spheres, capsules, ceiling, out))
 
 
 @nb.njit(cache=True, nogil=True)
@@ -499,15 +520,37 @@ def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
             rows[b, row, 0], rows[b, row, 1] = px + dx * f, py + dy * f
 
 
+@nb.njit(cache=True, nogil=True)
+def _move_envs(lo, hi, boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
+    n_mov = speed.shape[1]
+    n_cyl = cylinders.shape[1] - cyl_start
+    for b in range(lo, hi):
+        _move_rows(boxes, b, box_start, n_mov - n_cyl, target, speed, dt, 0, arrived)
+        _move_rows(cylinders, b, cyl_start, n_cyl, target, speed, dt, n_mov - n_cyl, arrived)
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
-def move_linear(boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
+def _move_parallel(chunks, boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
+    n = speed.shape[0]
+    for c in nb.prange(chunks):
+        _move_envs(c * n // chunks, (c + 1) * n // chunks, boxes, box_start, cylinders,
+                   cyl_start, target, speed, dt, arrived)
+
+
+def move_linear(
+    boxes: np.ndarray,
+    box_start: int,
+    cylinders: np.ndarray,
+    cyl_start: int,
+    target: np.ndarray,
+    speed: np.ndarray,
+    dt: float,
+    arrived: np.ndarray,
+) -> None:
     """One tick of the linear movers: each moves ``speed * dt`` straight toward its target
     (landing on it, and flagged in ``arrived``, when that is closer). The first movers are the
     boxes from row ``box_start``, the rest the cylinders from row ``cyl_start`` to the end;
     their xy columns are updated in place. target [B,M,2], speed [B,M]. No fastmath: IEEE
     semantics, like the numpy it replaced."""
-    n_env, n_mov = speed.shape
-    n_cyl = cylinders.shape[1] - cyl_start
-    for b in nb.prange(n_env):
-        _move_rows(boxes, b, box_start, n_mov - n_cyl, target, speed, dt, 0, arrived)
-        _move_rows(cylinders, b, cyl_start, n_cyl, target, speed, dt, n_mov - n_cyl, arrived)
+    launch(_move_envs, _move_parallel, len(speed),
+           (boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived))
