@@ -22,22 +22,29 @@ def scan_pattern(cfg: LidarConfig, frame: int) -> np.ndarray:
     [elevation_min, elevation_max] evenly (uniform in azimuth and in sin(elevation), i.e. per
     solid angle) and successive scans fill the gaps of the previous ones, like the Mid-360's
     non-repetitive rosette: the pattern never repeats, so over a few frames thin structures that
-    fall between one scan's rays are hit.
+    fall between one scan's rays are hit. A view of the [3,N] rows the ray caster takes.
     """
     n = cfg.n_rays
     i = np.arange(n, dtype=np.float64)
-    # frac(frame * n * g) without forming the huge product frame * n * g.
+    # frac(frame * n * g) without forming the huge product frame * n * g; x - floor(x) is
+    # x % 1 for x >= 0, exactly, at a tenth of np.mod's cost.
     base = [((frame % (1 << 24)) * ((n * g) % 1.0)) % 1.0 for g in _R2]
-    u = (0.5 + base[0] + i * _R2[0]) % 1.0
-    v = (0.5 + base[1] + i * _R2[1]) % 1.0
+    u = 0.5 + base[0] + i * _R2[0]
+    u -= np.floor(u)
+    v = 0.5 + base[1] + i * _R2[1]
+    v -= np.floor(v)
     lo, hi = (
         math.sin(math.radians(cfg.elevation_min_deg)),
         math.sin(math.radians(cfg.elevation_max_deg)),
     )
-    sin_el = lo + v * (hi - lo)
+    rows = np.empty((3, n))
+    sin_el = np.multiply(v, hi - lo, out=rows[2])
+    sin_el += lo
     cos_el = np.sqrt(1.0 - sin_el * sin_el)
     az = 2.0 * np.pi * u - np.pi
-    return np.stack((cos_el * np.cos(az), cos_el * np.sin(az), sin_el), axis=1)
+    np.multiply(cos_el, np.cos(az), out=rows[0])
+    np.multiply(cos_el, np.sin(az), out=rows[1])
+    return rows.T
 
 
 def ray_order(dirs: np.ndarray, n_sectors: int) -> np.ndarray:
@@ -70,8 +77,7 @@ class Lidar:
         cast in the same tick)."""
         if self._pattern is None or self._pattern[0] != frame:
             dirs = scan_pattern(self.cfg, frame)
-            order = ray_order(dirs, self.cfg.n_sectors)
-            self._pattern = (frame, np.ascontiguousarray(dirs.T), order)
+            self._pattern = (frame, dirs.T, ray_order(dirs, self.cfg.n_sectors))
         return self._pattern[1], self._pattern[2]
 
     def scan(
