@@ -218,22 +218,25 @@ def grid(
 
 @nb.njit(**JIT)
 def _sample_frame(points, count, offset, point_bin, rank, out, mask, total, member, best_d,
-                  best_i):
+                  best_i, member_rank):
     """Centroid-nearest sampling in one frame for every selected bin (rank[bin] = its slot,
-    K for the others): one pass over the points lists the members, the next ones sum and rank
-    only those. total [K,4], member [>= count], best_d/best_i [K,S]: scratch."""
+    K for the others): one pass over the points lists the members and their ranks, the next
+    ones sum and rank only those. total [K,4], member/member_rank [>= count], best_d/best_i
+    [K,S]: scratch."""
     k, s = out.shape[0], out.shape[1]
     ox, oy, oz = offset[0], offset[1], offset[2]
     # Members first, by branch-free compaction (membership is as random as the scan pattern,
     # so a branch per point would mispredict often), then their sums.
     m = 0
     for i in range(count):
+        r = rank[point_bin[i]]
         member[m] = i
-        m += rank[point_bin[i]] < k
+        member_rank[m] = r
+        m += r < k
     total[:] = 0.0  # x, y, z, count
     for j in range(m):
         i = member[j]
-        r = rank[point_bin[i]]
+        r = member_rank[j]
         total[r, 0] += points[0, i] + ox
         total[r, 1] += points[1, i] + oy
         total[r, 2] += points[2, i] + oz
@@ -244,7 +247,7 @@ def _sample_frame(points, count, offset, point_bin, rank, out, mask, total, memb
     best_i[:] = 0
     for j in range(m):
         i = member[j]
-        r = rank[point_bin[i]]
+        r = member_rank[j]
         dx = points[0, i] + ox - total[r, 0]
         dy = points[1, i] + oy - total[r, 1]
         dz = points[2, i] + oz - total[r, 2]
@@ -289,10 +292,11 @@ def _sample_frames(lo, hi, points, counts, offsets, point_bin, ranks, out, mask)
     n_t, k, s = points.shape[1], out.shape[2], out.shape[3]
     total, member = np.empty((k, 4)), np.empty(points.shape[3], np.int64)
     best_d, best_i = np.empty((k, s)), np.empty((k, s), np.int64)
+    member_rank = np.empty(points.shape[3], np.int64)
     for f in range(lo, hi):
         b, t = f // n_t, f % n_t
         _sample_frame(points[b, t], counts[b, t], offsets[b, t], point_bin[b, t], ranks[b],
-                      out[b, t], mask[b, t], total, member, best_d, best_i)
+                      out[b, t], mask[b, t], total, member, best_d, best_i, member_rank)
 
 
 @nb.njit(parallel=True, **JIT)
