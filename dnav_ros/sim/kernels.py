@@ -347,15 +347,16 @@ def _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, firs
 
 @nb.njit(**_JIT)
 def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling, min_range,
-              max_range, noise_std, dropout, key, n_sectors, out_points, out_valid):
+              max_range, noise_std, dropout, key, n_sectors, out_points, out_valid, ray_d,
+              ray_t, ray_horiz, ray_sector, ray_hit):
+    """One env's scan; ray_d [3,N], ray_t/ray_horiz/ray_sector/ray_hit [N]: scratch."""
     n_rays = dirs_body.shape[1]
     ox, oy, oz = origins[b, 0], origins[b, 1], origins[b, 2]
     culled = _cull(arrays, counts, b, ox, oy, max_range, n_sectors)
-    ray_d, ray_t = np.empty((3, n_rays)), np.empty(n_rays)
-    ray_horiz, ray_sector = np.empty(n_rays), np.empty(n_rays, np.int64)
     _ray_geometry(rotations[b], dirs_body, oz, ceiling, max_range, n_sectors, ray_d, ray_t,
                   ray_horiz, ray_sector)
-    ray_hit = ray_t < max_range
+    for i in range(n_rays):
+        ray_hit[i] = ray_t[i] < max_range
     _walk(order, ox, oy, oz, culled, ray_d, ray_t, ray_horiz, ray_sector, ray_hit)
     _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, b * n_rays,
              out_points[b], out_valid[b])
@@ -365,14 +366,19 @@ def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling, 
 def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
                spheres, capsules, ceiling, min_range, max_range, noise_std, dropout, key,
                n_sectors, out_points, out_valid):
-    """The scans of envs lo .. hi - 1 (those with ``scan_mask``)."""
+    """The scans of envs lo .. hi - 1 (those with ``scan_mask``), with one scratch allocation
+    for all of them."""
     arrays = (boxes, cylinders, spheres, capsules)
     counts = np.array([a.shape[1] for a in arrays])
+    n_rays = dirs_body.shape[1]
+    ray_d, ray_t = np.empty((3, n_rays)), np.empty(n_rays)
+    ray_horiz, ray_sector = np.empty(n_rays), np.empty(n_rays, np.int64)
+    ray_hit = np.empty(n_rays, np.bool_)
     for b in range(lo, hi):
         if scan_mask[b]:
             _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling,
                       min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
-                      out_valid)
+                      out_valid, ray_d, ray_t, ray_horiz, ray_sector, ray_hit)
 
 
 @nb.njit(parallel=True, **_JIT)
