@@ -9,7 +9,12 @@ from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.frames import euler_to_matrix, quaternion_to_matrix, rotate_z
 from dnav_ros.perception.history import ScanHistory
 from dnav_ros.perception.motion import MotionEstimator
-from dnav_ros.perception.observation import Observation, action_to_velocity, observe
+from dnav_ros.perception.observation import (
+    Observation,
+    action_to_velocity,
+    current_depth,
+    observe,
+)
 from dnav_ros.perception.waygoal import advance_target, way_goal_state
 
 __all__ = [
@@ -19,6 +24,7 @@ __all__ = [
     "ScanHistory",
     "action_to_velocity",
     "advance_target",
+    "current_depth",
     "euler_to_matrix",
     "observe",
     "quaternion_to_matrix",

@@ -498,21 +498,46 @@ def store(
 
 
 @nb.njit(**JIT)
+def _reference(b, position, target, positions, psi0, offsets):
+    """Env b's psi_0 (Sec. III.C, float32) and eq. 3's offsets p_t-k - p_t of its frames."""
+    psi0[b] = math.atan2(target[b, 1] - position[b, 1], target[b, 0] - position[b, 0])
+    for k in range(positions.shape[1]):
+        for j in range(3):
+            offsets[b, k, j] = positions[b, k, j] - position[b, j]
+
+
+@nb.njit(**JIT)
+def _references(position, target, positions, psi0, offsets):
+    for b in range(position.shape[0]):
+        _reference(b, position, target, positions, psi0, offsets)
+
+
+def reference(
+    history_positions: Tensor, position: Tensor, target: Tensor
+) -> tuple[Tensor, Tensor]:
+    """psi0 [B] and offsets [B,T,3]: goal_state's, without the frame order and the state."""
+    b, t, _ = history_positions.shape
+    psi0 = np.empty(b, np.float32)
+    offsets = np.empty((b, t, 3), np.float32)
+    _references(position.float().numpy(), target.float().numpy(), history_positions.numpy(),
+                psi0, offsets)
+    return torch.from_numpy(psi0), torch.from_numpy(offsets)
+
+
+@nb.njit(**JIT)
 def _goal_state(position, velocity, acceleration, target, final, positions, head, max_speed,
                 psi0, offsets, order, state):
     """Per env: psi_0 (Sec. III.C), eq. 3's offsets p_t-k - p_t, the slot of each frame, and
     eq. 8's s_t = [e_hat, d_xy, d_z, v', a', v_max, c] in the goal-aligned frame."""
     n_t = positions.shape[1]
     for b in range(position.shape[0]):
+        _reference(b, position, target, positions, psi0, offsets)
         dx, dy, dz = (target[b, 0] - position[b, 0], target[b, 1] - position[b, 1],
                       target[b, 2] - position[b, 2])
-        angle = np.float32(math.atan2(dy, dx))
-        psi0[b] = angle
+        angle = psi0[b]
         c, s = math.cos(angle), math.sin(angle)
         for k in range(n_t):
             order[b, k] = (head[b] - k) % n_t
-            for j in range(3):
-                offsets[b, k, j] = positions[b, k, j] - position[b, j]
         # Row vectors times R_z(psi_0), as way_goal_state: (x c + y s, y c - x s, z).
         rx, ry = dx * c + dy * s, dy * c - dx * s
         norm = math.sqrt(rx * rx + ry * ry + dz * dz)

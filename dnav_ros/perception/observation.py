@@ -105,6 +105,29 @@ def observe(
     return Observation(depth, sampled, mask, state, psi0, selected, bins)
 
 
+def current_depth(
+    cfg: PerceptionConfig,
+    history: ScanHistory,
+    position: Tensor,
+    target: Tensor,
+    compiled: bool | None = None,
+) -> Tensor:
+    """D_t [B,H,W] alone, as :func:`observe` returns it in ``depth[:, 0]``: the newest scan
+    gridded in the current goal-aligned frame, without the older frames, the saliency, the
+    sampling and the state (R_s and R_c of eqs. 10-11 at a terminal step)."""
+    compiled = kernels.wanted(history.points, history.compiled if compiled is None else compiled)
+    envs = torch.arange(history.batch_size, device=history.device)
+    newest = (envs, history.head)
+    points = history.stored()[newest][:, None]  # [B,1,3,N]
+    positions = history.positions[newest][:, None]
+    if compiled:  # observe's psi_0 and offsets, to the bit
+        psi0, offsets = kernels.reference(positions, position, target)
+    else:
+        psi0, offsets = reference_yaw(position, target), positions - position[:, None, :]
+    counts = history.counts[newest][:, None]
+    return project(cfg, points, offsets, psi0, counts, compiled).depth[:, 0]
+
+
 def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:
     """Normalised action [B,3] in [-1,1] (goal-aligned frame) -> world ENU velocity [B,3].
 

@@ -28,6 +28,7 @@ from dnav_ros.perception import (
     ScanHistory,
     action_to_velocity,
     advance_target,
+    current_depth,
     observe,
     rotate_z,
 )
@@ -333,8 +334,7 @@ class NavEnv:
 
     def _current_depth(self, done: np.ndarray) -> Tensor:
         """D_t [n,H,W] of the envs in bool mask ``done``: their latest scan, seen from the
-        current pose. A one-frame perception pass over just these envs (D_t does not depend on
-        older frames)."""
+        current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)
         envs = self._t(done, torch.bool)
         one = dataclasses.replace(self.pcfg, history=1)
@@ -345,17 +345,7 @@ class NavEnv:
             self.scan_rotation[envs],
             self.scan_position[envs],
         )
-        v = self.vehicle
-        obs = observe(
-            one,
-            hist,
-            v.odom_position[envs],
-            v.velocity[envs],
-            v.acceleration[envs],
-            self.target[envs],
-            self.target_is_final[envs],
-        )
-        return obs.depth[:, 0]
+        return current_depth(one, hist, self.vehicle.odom_position[envs], self.target[envs])
 
     def _episode_metrics(
         self,
