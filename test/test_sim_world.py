@@ -53,6 +53,72 @@ def test_presets_start_and_goal_on_different_edges_clear_of_obstacles(scenario: 
         assert (world.capsules[..., 6] <= 0.02).all()
 
 
+def test_layout_population_follows_the_config() -> None:
+    """Each obstacle class within its configured ranges, placed clear of start, goal and rings;
+    rings on the start-goal line (complex_dynamic plus rings: every class at once)."""
+    wc = dataclasses.replace(load_scenario("complex_dynamic").world, n_rings=2)
+    b = 16
+    world = World(wc, b, seed=9)
+    world.generate(np.arange(b))
+    lo, hi = wc.static_width
+    static = world.boxes[:, : world.n_static_boxes]
+    assert ((2 * static[..., 3:5] >= lo) & (2 * static[..., 3:5] <= hi)).all()
+    assert (static[..., 2] == static[..., 5]).all()  # standing on the floor
+    assert np.allclose(static[..., 6] ** 2 + static[..., 7] ** 2, 1.0)
+    cyl = world.cylinders[:, : world.n_static_cyl]
+    assert ((2 * cyl[..., 4] >= lo) & (2 * cyl[..., 4] <= hi)).all()
+    assert ((cyl[..., 3] >= wc.static_height[0]) & (cyl[..., 3] <= wc.size[2])).all()
+    # Footprints clear of start and goal by `clearance`, of the rings by their half width too.
+    for rows, reach in (
+        (world.boxes[:, : world.n_static_boxes], np.hypot(static[..., 3], static[..., 4])),
+        (world.cylinders, world.cylinders[..., 4]),
+    ):
+        for point, radius in ((world.start, wc.clearance), (world.goal, wc.clearance)):
+            gap = np.linalg.norm(rows[..., :2] - point[:, None, :2], axis=-1) - reach
+            assert (gap >= radius).all()
+        ring = wc.clearance + wc.ring_inner_half + wc.ring_bar
+        gap = np.linalg.norm(rows[:, :, None, :2] - world.ring_centre[:, None, :, :2], axis=-1)
+        assert (gap - reach[..., None] >= ring).all()
+    offset = world.mover_target - world.mover_anchor
+    assert (np.abs(offset) <= wc.dynamic_box).all()
+    assert ((world.mover_target >= 0.0) & (world.mover_target <= wc.size[:2])).all()
+    speed = world.mover_speed
+    assert ((speed >= wc.dynamic_speed[0]) & (speed <= wc.dynamic_speed[1])).all()
+    np.testing.assert_array_equal(world.boxes[:, world.lin_boxes, :2],
+                                  world.mover_anchor[:, : world.nlin_boxes])
+    rate = np.abs(world.rot_rate)
+    assert ((rate >= wc.rotation_rate[0]) & (rate <= wc.rotation_rate[1])).all()
+    assert (world.rot_rate > 0).any() and (world.rot_rate < 0).any()  # both senses
+    rot = world.boxes[:, world.rot_boxes]
+    np.testing.assert_array_equal(rot[..., 6], np.cos(world.rot_yaw))
+    assert ((2 * rot[..., 3] >= wc.bar_length[0]) & (2 * rot[..., 3] <= wc.bar_length[1])).all()
+    axis = world.capsules[..., 3:6] - world.capsules[..., :3]
+    length = np.linalg.norm(axis, axis=-1)
+    assert ((length >= wc.wire_length[0] - 1e-9) & (length <= wc.wire_length[1] + 1e-9)).all()
+    slant = np.degrees(np.arcsin(np.abs(axis[..., 2]) / length))
+    assert (slant <= wc.wire_max_slant_deg + 1e-9).all()
+    assert (world.spheres[..., 2] < 0.0).all() and (world.ball_wait <= wc.ball_wait[1]).all()
+    # Ring centres on the start-goal line (in xy), normals along it, their bars around them.
+    line = world.goal[:, None, :2] - world.start[:, None, :2]
+    rel = world.ring_centre[..., :2] - world.start[:, None, :2]
+    assert np.allclose(line[..., 0] * rel[..., 1] - line[..., 1] * rel[..., 0], 0.0, atol=1e-9)
+    assert np.allclose(world.ring_normal[..., :2] * np.linalg.norm(line, axis=-1, keepdims=True),
+                       line)
+    bars = world.boxes[:, world.ring_boxes].reshape(b, 2, 4, -1)
+    span = wc.ring_inner_half + 0.5 * wc.ring_bar
+    offset = bars[..., :3] - world.ring_centre[:, :, None]
+    assert np.allclose(np.linalg.norm(offset, axis=-1), span)
+    assert np.allclose((offset * world.ring_normal[:, :, None]).sum(-1), 0.0)  # in its plane
+
+
+def test_layout_params_take_the_dataclass_types() -> None:
+    from dnav_ros.sim.layout import layout_params
+
+    params = layout_params(dataclasses.replace(WorldConfig(), dynamic_box=5, size=[40, 30, 4]))
+    assert type(params.dynamic_box) is float and params.size == (40.0, 30.0, 4.0)
+    assert type(params.n_static) is int
+
+
 def test_generation_is_seeded_per_env_and_episode() -> None:
     cfg = load_scenario("medium_dynamic").world
     a, b = World(cfg, 3, seed=4), World(cfg, 3, seed=4)
