@@ -1,4 +1,5 @@
-"""Compiled (numba) ray casting and surface distances against the world's analytic primitives.
+"""Compiled (numba) ray casting and surface distances against the world's analytic primitives,
+and the obstacles' motion.
 
 Primitive rows (float64, one array per kind, [B, n, cols], every env the same counts):
 
@@ -24,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from dnav_ros.perception.kernels import launch
+from dnav_ros.sim.layout import mover_targets
 
 if "NUMBA_THREADING_LAYER" not in os.environ:
     # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
@@ -527,36 +529,59 @@ def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
 
 
 @nb.njit(cache=True, nogil=True)
-def _move_envs(lo, hi, boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
-    n_mov = speed.shape[1]
-    n_cyl = cylinders.shape[1] - cyl_start
-    for b in range(lo, hi):
-        _move_rows(boxes, b, box_start, n_mov - n_cyl, target, speed, dt, 0, arrived)
-        _move_rows(cylinders, b, cyl_start, n_cyl, target, speed, dt, n_mov - n_cyl, arrived)
+def move_obstacles(rng, dt, boxes, lin_box_start, cylinders, lin_cyl_start, rot_box_start,
+                   mover_anchor, mover_target, mover_speed, mover_timer, speed_range, resample_s,
+                   target_box, size, rot_yaw, rot_rate):
+    """One tick of the dynamic obstacles but the balls, rows updated in place.
 
-
-@nb.njit(parallel=True, cache=True, nogil=True)
-def _move_parallel(chunks, boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived):
-    n = speed.shape[0]
-    for c in nb.prange(chunks):
-        _move_envs(c * n // chunks, (c + 1) * n // chunks, boxes, box_start, cylinders,
-                   cyl_start, target, speed, dt, arrived)
-
-
-def move_linear(
-    boxes: np.ndarray,
-    box_start: int,
-    cylinders: np.ndarray,
-    cyl_start: int,
-    target: np.ndarray,
-    speed: np.ndarray,
-    dt: float,
-    arrived: np.ndarray,
-) -> None:
-    """One tick of the linear movers: each moves ``speed * dt`` straight toward its target
-    (landing on it, and flagged in ``arrived``, when that is closer). The first movers are the
-    boxes from row ``box_start``, the rest the cylinders from row ``cyl_start`` to the end;
-    their xy columns are updated in place. target [B,M,2], speed [B,M]. No fastmath: IEEE
-    semantics, like the numpy it replaced."""
-    launch(_move_envs, _move_parallel, len(speed),
-           (boxes, box_start, cylinders, cyl_start, target, speed, dt, arrived))
+    Linear movers (the boxes from row ``lin_box_start``, then the cylinders from
+    ``lin_cyl_start`` to the end; state [B,M]): each speed is redrawn from ``speed_range`` when
+    its timer runs out (every ``resample_s``), each mover moves ``speed * dt`` straight toward
+    its target, landing on it when that is closer, and one that lands gets a new target
+    (:func:`~dnav_ros.sim.layout.mover_targets`). Rotating bars (the boxes from
+    ``rot_box_start``) turn by ``rot_rate * dt``. Draws from ``rng`` as numpy's masked
+    assignments would, in row-major order; no fastmath: numpy's arithmetic, as the numpy code
+    it replaced (bit for bit)."""
+    n_b, n_mov = mover_speed.shape
+    n_redraw = 0
+    for b in range(n_b):
+        for m in range(n_mov):
+            mover_timer[b, m] -= dt
+            n_redraw += mover_timer[b, m] <= 0.0
+    if n_redraw:
+        speed = rng.uniform(speed_range[0], speed_range[1], n_redraw)
+        k = 0
+        for b in range(n_b):
+            for m in range(n_mov):
+                if mover_timer[b, m] <= 0.0:
+                    mover_speed[b, m] = speed[k]
+                    mover_timer[b, m] += resample_s
+                    k += 1
+    arrived = np.empty((n_b, n_mov), np.bool_)
+    n_cyl = cylinders.shape[1] - lin_cyl_start
+    for b in range(n_b):
+        _move_rows(boxes, b, lin_box_start, n_mov - n_cyl, mover_target, mover_speed, dt, 0,
+                   arrived)
+        _move_rows(cylinders, b, lin_cyl_start, n_cyl, mover_target, mover_speed, dt,
+                   n_mov - n_cyl, arrived)
+    n_arrived = arrived.sum()
+    if n_arrived:
+        anchor = np.empty((n_arrived, 2))
+        k = 0
+        for b in range(n_b):
+            for m in range(n_mov):
+                if arrived[b, m]:
+                    anchor[k, 0], anchor[k, 1] = mover_anchor[b, m, 0], mover_anchor[b, m, 1]
+                    k += 1
+        target = mover_targets(rng, anchor, target_box, size)
+        k = 0
+        for b in range(n_b):
+            for m in range(n_mov):
+                if arrived[b, m]:
+                    mover_target[b, m, 0], mover_target[b, m, 1] = target[k, 0], target[k, 1]
+                    k += 1
+    for b in range(n_b):
+        for i in range(rot_yaw.shape[1]):
+            rot_yaw[b, i] += rot_rate[b, i] * dt
+            row = boxes[b, rot_box_start + i]
+            row[6], row[7] = math.cos(rot_yaw[b, i]), math.sin(rot_yaw[b, i])

@@ -113,31 +113,15 @@ class World:
     # ------------------------------------------------------------------------------ motion
     def advance(self, dt: float, uav_position: np.ndarray, uav_goal: np.ndarray) -> None:
         """Move every dynamic obstacle by one tick; balls are thrown at the UAV's path."""
-        cfg = self.cfg
-        rng = self.rng
-        if cfg.n_linear:
-            self._advance_movers(dt, rng)
-        if cfg.n_rotating:
-            self.rot_yaw += self.rot_rate * dt
-            rows = self.boxes[:, self.rot_boxes]  # a view: written in place
-            rows[..., 6], rows[..., 7] = np.cos(self.rot_yaw), np.sin(self.rot_yaw)
-        if cfg.n_balls:
-            self._advance_balls(dt, rng, uav_position, uav_goal)
-
-    def _advance_movers(self, dt: float, rng: np.random.Generator) -> None:
-        cfg = self.cfg
-        self.mover_timer -= dt
-        resample = self.mover_timer <= 0.0
-        if resample.any():
-            self.mover_speed[resample] = rng.uniform(*cfg.dynamic_speed, int(resample.sum()))
-            self.mover_timer[resample] += cfg.speed_resample_s
-        arrive = np.empty(self.mover_speed.shape, bool)
-        kernels.move_linear(self.boxes, self.lin_boxes.start, self.cylinders, self.lin_cyl.start,
-                            self.mover_target, self.mover_speed, dt, arrive)
-        if arrive.any():
-            self.mover_target[arrive] = layout.mover_targets(
-                rng, self.mover_anchor[arrive], self._params.dynamic_box, self._params.size
-            )
+        p = self._params
+        kernels.move_obstacles(
+            self.rng, dt, self.boxes, self.lin_boxes.start, self.cylinders, self.lin_cyl.start,
+            self.rot_boxes.start, self.mover_anchor, self.mover_target, self.mover_speed,
+            self.mover_timer, p.dynamic_speed, p.speed_resample_s, p.dynamic_box, p.size,
+            self.rot_yaw, self.rot_rate,
+        )
+        if self.cfg.n_balls:
+            self._advance_balls(dt, self.rng, uav_position, uav_goal)
 
     def _advance_balls(
         self, dt: float, rng: np.random.Generator, uav_position: np.ndarray, uav_goal: np.ndarray
