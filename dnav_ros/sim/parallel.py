@@ -242,21 +242,22 @@ class ParallelNavEnv:
     def reset(self) -> Observation:
         """Start a new episode in every env and return the first observation."""
         self._all("reset")
-        return Observation(*(x.clone() for x in self._shared.obs))
+        return Observation(*map(_copy, self._shared.obs))
 
     def step(self, action: Tensor) -> StepResult:
         """NavEnv.step over all the shares at once."""
         shared = self._shared
         shared.action.copy_(action.detach())
         episodes = _merge([e for e in self._all("step") if e])
-        done, terminated, truncated = shared.flags.clone()
+        done, terminated, truncated = _copy(shared.flags)
+        terms = _copy(shared.terms)
         return StepResult(
-            Observation(*(x.clone() for x in shared.obs)),
-            shared.reward.clone(),
+            Observation(*map(_copy, shared.obs)),
+            _copy(shared.reward),
             done,
             terminated,
             truncated,
-            {name: shared.terms[row].clone() for row, name in enumerate(TERMS)},
+            dict(zip(TERMS, terms, strict=True)),
             episodes,
         )
 
@@ -273,6 +274,13 @@ class ParallelNavEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _copy(x: Tensor) -> Tensor:
+    """A copy by numpy, on this thread: torch's clone of the larger results (0.3-0.7 MB at 256
+    envs) runs on the OpenMP pool, whose threads have gone to sleep during the wait for the
+    workers, and waking them cost 0.2-0.4 ms per tensor, ~0.9 ms a step against ~0.15."""
+    return torch.from_numpy(x.numpy().copy())
 
 
 def _merge(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Tensor]:
