@@ -145,9 +145,9 @@ class NavEnv:
         """LiDAR scan of the envs in bool mask ``envs`` into the LiDAR's buffers."""
         v = self.vehicle
         self.lidar.scan(self.world, self._np(v.position), self._np(v.rotation), envs, self.tick)
-        envs_t = self._t(envs, torch.bool)
-        self.scan_rotation[envs_t] = v.rotation[envs_t]
-        self.scan_position[envs_t] = v.odom_position[envs_t]
+        envs_t = self._t(envs, torch.bool)[:, None]  # where, not masked copies: no nonzero
+        self.scan_rotation = torch.where(envs_t[..., None], v.rotation, self.scan_rotation)
+        self.scan_position = torch.where(envs_t, v.odom_position, self.scan_position)
 
     def _push(self, envs: np.ndarray, reset: np.ndarray | None = None) -> None:
         """Hand the buffered scans of ``envs`` to perception (one push per tick: it is costly)."""

@@ -106,6 +106,9 @@ class _Shared:
 _SINGLE_THREADED = dict.fromkeys(("NUMBA_NUM_THREADS", "OMP_NUM_THREADS"), "1")
 
 
+# A worker's tensors never meet autograd (its results leave through shared memory), so it runs
+# in inference mode: no version counters or view tracking, ~3 % of a step.
+@torch.inference_mode()
 def _serve(
     conn: Connection, cfg: SimConfig, pcfg: PerceptionConfig, seed: int, lo: int, hi: int,
     shared: _Shared,
