@@ -5,6 +5,7 @@ this checks the two agree point for point on realistic clouds, through the seria
 one) and the parallel (many envs) launches.
 """
 
+import dataclasses
 import itertools
 import math
 
@@ -13,7 +14,13 @@ import pytest
 import torch
 
 from dnav_ros.eval.scan_sequence import scan_sequence
-from dnav_ros.perception import PerceptionConfig, ScanHistory, kernels
+from dnav_ros.perception import (
+    PerceptionConfig,
+    ScanHistory,
+    current_depth,
+    kernels,
+    scan_depth,
+)
 from dnav_ros.perception.frames import reference_yaw, yaw_matrix
 from dnav_ros.perception.history import FAR
 from dnav_ros.perception.projection import project
@@ -184,3 +191,25 @@ def test_goal_state_matches_torch():
                          yaw_matrix(ref_psi0), CFG.max_speed)
     assert torch.allclose(state, ref, atol=1e-5)
     assert not state[3, :3].any() and torch.isfinite(state).all()
+
+
+def test_scan_depth_matches_a_one_frame_history():
+    """The terminal-step D_t: the kernel's one call gives a one-frame history's newest grid,
+    to the bit on the compiled path and up to cell-edge rounding on the torch one."""
+    one = dataclasses.replace(CFG, history=1)
+    seqs = [next(iter(scan_sequence(20000, seed=i))) for i in range(3)]
+    body = torch.stack([s.points_body for s in seqs])
+    valid = torch.rand(body.shape[:2], generator=torch.Generator().manual_seed(2)) > 0.2
+    rotation = torch.stack([s.rotation for s in seqs])
+    scan_position = torch.stack([s.position for s in seqs])
+    position = scan_position + torch.tensor([[0.4, -0.3, 0.1], [0.0, 0.0, 0.0], [-1.0, 0.5, 0.2]])
+    target = position + torch.tensor([[20.0, 5.0, 0.0], [-3.0, -9.0, 1.0], [0.0, 30.0, -0.5]])
+    history = ScanHistory(one, 3, max_points=20000, compiled=True)
+    history.push(body, valid, rotation, scan_position)
+    expected = current_depth(one, history, position, target)
+    fast = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=True)
+    ref = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=False)
+    assert (expected < CFG.sensing_radius).sum() > 40 * 3  # the scenes are in range
+    assert torch.equal(fast, expected)
+    # torch's float32 atan2/asin may put a point within ~1e-6 rad of a cell edge across it.
+    assert int((~torch.isclose(ref, fast, atol=1e-5)).sum()) <= 3

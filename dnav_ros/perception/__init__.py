@@ -14,6 +14,7 @@ from dnav_ros.perception.observation import (
     action_to_velocity,
     current_depth,
     observe,
+    scan_depth,
 )
 from dnav_ros.perception.waygoal import advance_target, way_goal_state
 
@@ -29,5 +30,6 @@ __all__ = [
     "observe",
     "quaternion_to_matrix",
     "rotate_z",
+    "scan_depth",
     "way_goal_state",
 ]

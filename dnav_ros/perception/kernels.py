@@ -525,6 +525,46 @@ def reference(
 
 
 @nb.njit(**JIT)
+def _scan_depths(points_body, valid, rotation, keep_radius2, far, scan_position, position, target,
+                 consts, ints, cell_bin, depth):
+    """Per env: its scan levelled as a history stores it, then gridded from the current pose
+    as a one-frame history's newest frame is -- the same helpers, so the same bits."""
+    n_b, n = points_body.shape[0], points_body.shape[1]
+    psi0, offsets = np.empty(n_b, np.float32), np.empty((n_b, 1, 3), np.float32)
+    levelled = np.empty((3, n), np.float32)
+    point_bin, cell, dist = np.empty(n, np.int32), np.empty(n, np.int32), np.empty(n, np.float32)
+    for b in range(n_b):
+        count = _level_frame(points_body[b], valid[b], rotation[b], keep_radius2, far, levelled)
+        _reference(b, position, target, scan_position, psi0, offsets)
+        beta = math.pi - np.float64(psi0[b])  # float64 trigonometry, float32 per point (grid)
+        _grid_frame(levelled, count, offsets[b, 0], np.float32(math.cos(beta)),
+                    np.float32(math.sin(beta)), consts, ints, cell_bin, depth[b], point_bin,
+                    cell, dist)
+
+
+def scan_depth(
+    cfg: PerceptionConfig,
+    points_body: Tensor,
+    valid: Tensor | None,
+    rotation: Tensor,
+    keep_radius: float,
+    far: float,
+    scan_position: Tensor,
+    position: Tensor,
+    target: Tensor,
+) -> Tensor:
+    """:func:`~dnav_ros.perception.observation.scan_depth` in one call: [B,H,W]."""
+    b = points_body.shape[0]
+    h, w = cfg.n_elevation, cfg.n_azimuth
+    consts, ints, cell_bin = _tables(cfg)
+    depth = np.full((b, h * w + 1), cfg.sensing_radius, np.float32)
+    _scan_depths(points_body.float().numpy(), _valid(valid, b), rotation.float().numpy(),
+                 keep_radius**2, far, scan_position.float().numpy()[:, None],
+                 position.float().numpy(), target.float().numpy(), consts, ints, cell_bin, depth)
+    return torch.from_numpy(depth[:, : h * w].reshape(b, h, w))
+
+
+@nb.njit(**JIT)
 def _goal_state(position, velocity, acceleration, target, final, positions, head, max_speed,
                 psi0, offsets, order, state):
     """Per env: psi_0 (Sec. III.C), eq. 3's offsets p_t-k - p_t, the slot of each frame, and

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import torch
@@ -10,7 +11,7 @@ from torch import Tensor
 from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.frames import reference_yaw, rotate_z, yaw_matrix
-from dnav_ros.perception.history import ScanHistory
+from dnav_ros.perception.history import FAR, ScanHistory
 from dnav_ros.perception.projection import project
 from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
 from dnav_ros.perception.waygoal import way_goal_state
@@ -126,6 +127,33 @@ def current_depth(
         psi0, offsets = reference_yaw(position, target), positions - position[:, None, :]
     counts = history.counts[newest][:, None]
     return project(cfg, points, offsets, psi0, counts, compiled).depth[:, 0]
+
+
+def scan_depth(
+    cfg: PerceptionConfig,
+    points_body: Tensor,
+    valid: Tensor | None,
+    rotation: Tensor,
+    scan_position: Tensor,
+    position: Tensor,
+    target: Tensor,
+    compiled: bool | None = None,
+) -> Tensor:
+    """D_t [B,H,W] of one scan per env, seen from the current pose: what :func:`current_depth`
+    gives for a history whose newest frame is that scan (points_body [B,N,3] body frame, valid
+    [B,N] or None, taken at body->world ``rotation`` [B,3,3] and ``scan_position`` [B,3]; the
+    current ``position`` and ``target`` [B,3]). The terminal step's D_t of a finished
+    simulated episode. ``compiled`` as for :func:`observe` (default: the numba kernel on CPU,
+    one call; else through a one-frame ScanHistory)."""
+    if kernels.wanted(points_body, compiled):
+        return kernels.scan_depth(cfg, points_body, valid, rotation,
+                                  cfg.sensing_radius + cfg.history_margin, FAR, scan_position,
+                                  position, target)
+    one = dataclasses.replace(cfg, history=1)
+    history = ScanHistory(one, points_body.shape[0], max_points=points_body.shape[1],
+                          device=points_body.device, compiled=False)
+    history.push(points_body, valid, rotation, scan_position)
+    return current_depth(one, history, position, target)
 
 
 def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:

@@ -13,7 +13,6 @@ next episode) it is perceived from its last scan at the terminal pose, before th
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -28,9 +27,9 @@ from dnav_ros.perception import (
     ScanHistory,
     action_to_velocity,
     advance_target,
-    current_depth,
     observe,
     rotate_z,
+    scan_depth,
 )
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
@@ -337,15 +336,15 @@ class NavEnv:
         current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)
         envs = self._t(done, torch.bool)
-        one = dataclasses.replace(self.pcfg, history=1)
-        hist = ScanHistory(one, len(ids), max_points=self.cfg.lidar.n_rays, device=self.device)
-        hist.push(
+        return scan_depth(
+            self.pcfg,
             self._t(self.lidar.points[ids]),
             self._t(self.lidar.valid[ids], torch.bool),
             self.scan_rotation[envs],
             self.scan_position[envs],
+            self.vehicle.odom_position[envs],
+            self.target[envs],
         )
-        return current_depth(one, hist, self.vehicle.odom_position[envs], self.target[envs])
 
     def _episode_metrics(
         self,
