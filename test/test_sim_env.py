@@ -178,6 +178,7 @@ def test_same_seed_identical_episodes_and_snapshot_restore_replays() -> None:
             torch.testing.assert_close(u, v, rtol=0, atol=0)
 
 
+@pytest.mark.usefixtures("per_point_path")  # the torch terms and the CPU kernels
 def test_reward_terms_on_hand_made_states() -> None:
     cfg = RewardConfig()
     pos = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
@@ -197,6 +198,10 @@ def test_reward_terms_on_hand_made_states() -> None:
     r_c = rewards.clearance(cfg, grid)
     expected_zero = -3.0 * (math.exp(0.5) - 1.0) / (math.exp(0.2) - 1.0)
     torch.testing.assert_close(r_c, torch.tensor([-3.0, 0.0, expected_zero]))  # eq. 11
+    both = torch.cat((grid, open_space, walls))
+    r_s_all, r_c_all = rewards.depth_terms(cfg, both, r_s)
+    torch.testing.assert_close(r_s_all, torch.cat([rewards.safety(g[None], r_s) for g in both]))
+    torch.testing.assert_close(r_c_all, torch.tensor([-3.0, 0.0, expected_zero, 0.0, 0.0]))
 
     v_t, v_1, v_2 = (
         torch.tensor([[1.0, 0, 0]]),
@@ -209,6 +214,33 @@ def test_reward_terms_on_hand_made_states() -> None:
 
     terms = {k: torch.tensor([float(i)]) for i, k in enumerate(rewards.TERMS)}
     assert rewards.total(terms).item() == sum(range(len(rewards.TERMS)))
+
+
+def test_reward_kernels_match_torch(monkeypatch) -> None:
+    """The CPU kernels of eqs. 9-12 against the torch terms on random states."""
+    from dnav_ros.perception import kernels
+
+    cfg = RewardConfig()
+    gen = torch.Generator().manual_seed(4)
+    b = 3000
+    pos, vel, target = (torch.randn(b, 3, generator=gen) * 3 for _ in range(3))
+    commands = torch.randn(3, b, 3, generator=gen) * 2
+    accel, accel_1 = torch.randn(2, b, 3, generator=gen) * 4
+    depth = (torch.rand(b, 6, 36, generator=gen) * 6).clamp(0.2, 5.0)
+    depth[::4] = depth[::4].clamp_min(0.6)  # no cell within the 0.5 m buffer
+    out = {}
+    for path in ("kernel", "torch"):
+        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        out[path] = (
+            rewards.progress(cfg, vel, pos, target),
+            rewards.smoothness(cfg, *commands, accel, accel_1),
+            *rewards.depth_terms(cfg, depth, 5.0),
+        )
+    for k, t in zip(out["kernel"], out["torch"], strict=True):
+        torch.testing.assert_close(k, t, atol=1e-5, rtol=1e-5)
+    near = (target - pos).norm(dim=-1) <= cfg.near_goal_radius
+    assert near.any() and (~near).any()  # both sides of eq. 9's 3 m switch
+    assert (out["torch"][3] < 0).any() and (out["torch"][3] == 0).any()  # eq. 11 on and off
 
 
 def test_env_reward_is_the_sum_of_its_logged_terms_and_scans_are_staggered() -> None:

@@ -223,6 +223,7 @@ def test_scan_pattern_non_repetitive_in_fov_and_noise_model() -> None:
     assert r.min() >= 0.1 and r.max() < 10.0
 
 
+@pytest.mark.usefixtures("per_point_path")  # the torch step and the CPU kernel
 def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     gen = torch.Generator().manual_seed(0)
     cfg = VehicleConfig(odom_noise_std=0.3)
@@ -244,6 +245,8 @@ def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     # The acceleration limit holds for a huge step in the command.
     v.step(torch.tensor([-100.0, 0.0, 0.0]).repeat(2000, 1), torch.zeros(2000), 0.05)
     assert v.acceleration.norm(dim=-1).max().item() <= cfg.max_accel + 1e-4
+    thrust = v.acceleration[0] + torch.tensor([0.0, 0.0, 9.81])
+    torch.testing.assert_close(v.rotation[0, :, 2], thrust / thrust.norm(), atol=1e-6, rtol=0)
     # Thrust direction is exactly a + g z: check a leftward + upward case.
     acc = torch.tensor([[0.0, 2.0, 1.0]])
     z_body = attitude(acc, torch.tensor([0.3]))[0, :, 2]
@@ -251,12 +254,43 @@ def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     torch.testing.assert_close(z_body, thrust / thrust.norm(), atol=1e-6, rtol=0)
 
 
+@pytest.mark.usefixtures("per_point_path")
 def test_yaw_turns_toward_target_at_bounded_rate() -> None:
     gen = torch.Generator().manual_seed(0)
     v = Vehicle(VehicleConfig(max_yaw_rate=1.0), 1, torch.device("cpu"), gen)
     v.reset(torch.ones(1, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1))
     v.step(torch.zeros(1, 3), torch.tensor([math.pi / 2]), 0.05)
     assert v.yaw.item() == pytest.approx(0.05)
+    v.yaw = torch.tensor([3.1])  # the short way round, across +-pi
+    v.step(torch.zeros(1, 3), torch.tensor([-3.1]), 0.05)
+    assert v.yaw.item() == pytest.approx(3.15 - 2 * math.pi, abs=1e-6)
+
+
+def test_vehicle_kernel_matches_torch(monkeypatch) -> None:
+    """The CPU kernel of Vehicle.step against the torch reference on random states: speed and
+    acceleration limits active, yaws all round the circle."""
+    from dnav_ros.perception import kernels
+
+    b = 4000
+    states = {}
+    for path in ("kernel", "torch"):
+        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        v = Vehicle(VehicleConfig(tau_min=0.2, tau_max=0.8), b, torch.device("cpu"),
+                    torch.Generator().manual_seed(0))
+        v.reset(torch.ones(b, dtype=torch.bool), torch.zeros(b, 3), torch.zeros(b))
+        g = torch.Generator().manual_seed(3)  # the same states on both paths
+        v.velocity = torch.randn(b, 3, generator=g) * 2.0
+        v.yaw = (torch.rand(b, generator=g) * 2 - 1) * math.pi
+        for _ in range(3):
+            command = torch.randn(b, 3, generator=g) * 3.0  # often beyond v_max
+            v.step(command, (torch.rand(b, generator=g) * 2 - 1) * math.pi, 0.05)
+        states[path] = v
+    k, t = states["kernel"], states["torch"]
+    for name in ("position", "velocity", "acceleration", "rotation", "odom_position"):
+        torch.testing.assert_close(getattr(k, name), getattr(t, name), atol=2e-5, rtol=1e-5)
+    dyaw = torch.remainder(k.yaw - t.yaw + math.pi, 2 * math.pi) - math.pi
+    assert dyaw.abs().max().item() < 1e-5
+    assert (t.acceleration.norm(dim=-1) > 5.99).float().mean() > 0.2  # the limit was active
 
 
 def test_thin_wire_is_seen_by_the_changing_scan_pattern() -> None:

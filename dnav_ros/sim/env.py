@@ -277,8 +277,8 @@ class NavEnv:
         if terminal_depth is not None:
             depth = depth.clone()
             depth[done_t] = terminal_depth
-        terms["safety"] = rewards.safety(depth, self.pcfg.sensing_radius)
-        terms["clearance"] = rewards.clearance(rc, depth)
+        r_s = self.pcfg.sensing_radius
+        terms["safety"], terms["clearance"] = rewards.depth_terms(rc, depth, r_s)
         reward = partial + terms["safety"] + terms["clearance"]
         if episodes:
             episodes["return"] = finished_return[done_t] + reward[done_t]

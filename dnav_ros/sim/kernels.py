@@ -585,3 +585,99 @@ def move_obstacles(rng, dt, boxes, lin_box_start, cylinders, lin_cyl_start, rot_
             rot_yaw[b, i] += rot_rate[b, i] * dt
             row = boxes[b, rot_box_start + i]
             row[6], row[7] = math.cos(rot_yaw[b, i]), math.sin(rot_yaw[b, i])
+
+
+_F32 = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
+_PI32, _TWO_PI32 = np.float32(math.pi), np.float32(2.0 * math.pi)
+
+
+@nb.njit(inline="always", **_F32)
+def _wrap(a):
+    """wrap_angle: (a + pi) mod 2 pi - pi, the divisor's sign (torch.remainder's)."""
+    return (a + _PI32) % _TWO_PI32 - _PI32
+
+
+@nb.njit(**_F32)
+def vehicle_step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, tau,
+                 position, velocity, acceleration, yaw, rotation):
+    """:meth:`~dnav_ros.sim.vehicle.Vehicle.step` on the CPU, float32 in place: one loop
+    instead of ~55 tensor ops (the torch code is the reference and the CUDA path; the vehicle
+    tests run on both, and agree to float32 rounding)."""
+    dt, vmax, amax = np.float32(dt), np.float32(max_speed), np.float32(max_accel)
+    turn_max, g = np.float32(max_yaw_rate * dt), np.float32(gravity)
+    for b in range(command.shape[0]):
+        cx, cy, cz = command[b, 0], command[b, 1], command[b, 2]
+        k = vmax / max(math.sqrt(cx * cx + cy * cy + cz * cz), vmax)
+        ax = (cx * k - velocity[b, 0]) / tau[b]
+        ay = (cy * k - velocity[b, 1]) / tau[b]
+        az = (cz * k - velocity[b, 2]) / tau[b]
+        k = amax / max(math.sqrt(ax * ax + ay * ay + az * az), amax)
+        ax, ay, az = ax * k, ay * k, az * k
+        acceleration[b, 0], acceleration[b, 1], acceleration[b, 2] = ax, ay, az
+        for j, a in enumerate((ax, ay, az)):
+            velocity[b, j] += a * dt
+            position[b, j] += velocity[b, j] * dt
+        turn = min(max(_wrap(yaw_target[b] - yaw[b]), -turn_max), turn_max)
+        psi = _wrap(yaw[b] + turn)
+        yaw[b] = psi
+        # attitude(): thrust along a + g z_hat, R = R_z(yaw) R_y(pitch) R_x(roll).
+        c, s = math.cos(psi), math.sin(psi)
+        a_fwd, a_left, up = c * ax + s * ay, c * ay - s * ax, g + az
+        pitch = math.atan2(a_fwd, up)
+        roll = math.atan2(-a_left, math.sqrt(a_fwd * a_fwd + up * up))
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        r = rotation[b]
+        r[0, 0], r[0, 1], r[0, 2] = c * cp, c * sp * sr - s * cr, c * sp * cr + s * sr
+        r[1, 0], r[1, 1], r[1, 2] = s * cp, s * sp * sr + c * cr, s * sp * cr - c * sr
+        r[2, 0], r[2, 1], r[2, 2] = -sp, cp * sr, cp * cr
+
+
+# Reward terms of eqs. 9-12 on the CPU, float32, one loop each (the torch functions of
+# :mod:`dnav_ros.sim.rewards` are the reference and the CUDA path; the reward tests run both).
+@nb.njit(**_F32)
+def progress(velocity, position, target, near_radius, near_scale):
+    out = np.empty(velocity.shape[0], np.float32)
+    for b in range(velocity.shape[0]):
+        dx, dy, dz = (target[b, 0] - position[b, 0], target[b, 1] - position[b, 1],
+                      target[b, 2] - position[b, 2])
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        r = (velocity[b, 0] * dx + velocity[b, 1] * dy + velocity[b, 2] * dz) / max(
+            dist, np.float32(1e-6))
+        out[b] = np.float32(near_scale) * r if dist <= near_radius else r
+    return out
+
+
+@nb.njit(inline="always", **_F32)
+def _distance(a, b, i):
+    dx, dy, dz = a[i, 0] - b[i, 0], a[i, 1] - b[i, 1], a[i, 2] - b[i, 2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@nb.njit(**_F32)
+def smoothness(command, command_1, command_2, accel, accel_1, lambda_v, lambda_a):
+    out = np.empty(command.shape[0], np.float32)
+    lv, la = np.float32(lambda_v), np.float32(lambda_a)
+    for b in range(command.shape[0]):
+        dv = _distance(command, command_1, b) + _distance(command_1, command_2, b)
+        out[b] = -lv * dv - la * _distance(accel, accel_1, b)
+    return out
+
+
+@nb.njit(**_F32)
+def depth_terms(depth, sensing_radius, safety_buffer, collision_scale):
+    """Eq. 10's R_s and eq. 11's R_c of each grid D_t [B,H,W]."""
+    n_b = depth.shape[0]
+    safety, clearance = np.empty(n_b, np.float32), np.empty(n_b, np.float32)
+    buffer = np.float32(safety_buffer)
+    scale = np.float32(collision_scale / (math.exp(0.2) - 1.0))
+    for b in range(n_b):
+        total, nearest = np.float32(0.0), np.float32(np.inf)
+        for v in range(depth.shape[1]):
+            for u in range(depth.shape[2]):
+                total += depth[b, v, u]
+                nearest = min(nearest, depth[b, v, u])
+        safety[b] = total / np.float32(depth.shape[1] * depth.shape[2]) - np.float32(
+            sensing_radius)
+        clearance[b] = -scale * (math.exp(buffer - nearest) - np.float32(1.0)) if (
+            nearest <= buffer) else np.float32(0.0)
+    return safety, clearance

@@ -1,7 +1,9 @@
 """Reward terms of eqs. 9-14, each returned separately so training can log them.
 
 All inputs are batched tensors [B, ...] in world ENU; ``depth`` is the current spherical depth
-grid D_t [B,H,W] in metres from perception (empty cells = r_s).
+grid D_t [B,H,W] in metres from perception (empty cells = r_s). The torch code is the reference
+and the CUDA path; CPU tensors go through the one-loop kernels of :mod:`dnav_ros.sim.kernels`
+(a tick's ~40 small tensor ops cost about 1 ms there), equal to float32 rounding.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import math
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import kernels as perception_kernels
+from dnav_ros.sim import kernels
 from dnav_ros.sim.config import RewardConfig
 
 TERMS = (
@@ -31,6 +35,10 @@ def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tens
     The dot product is rotation-invariant, so it is taken in the world frame; v' . e_hat equals
     the goal-aligned one of eq. 8.
     """
+    if perception_kernels.wanted(velocity, None):
+        return torch.from_numpy(kernels.progress(
+            velocity.numpy(), position.numpy(), target.numpy(), cfg.near_goal_radius,
+            cfg.near_goal_scale))
     delta = target - position
     dist = delta.norm(dim=-1)
     e_hat = delta / dist.clamp_min(1e-6)[:, None]
@@ -58,6 +66,16 @@ def clearance(cfg: RewardConfig, depth: Tensor) -> Tensor:
     return torch.where(nearest <= buffer, penalty, torch.zeros_like(penalty))
 
 
+def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float) -> tuple[Tensor, Tensor]:
+    """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (on CPU in
+    one pass over the grids)."""
+    if perception_kernels.wanted(depth, None):
+        safety_, clearance_ = kernels.depth_terms(depth.numpy(), sensing_radius,
+                                                  cfg.safety_buffer, cfg.collision_scale)
+        return torch.from_numpy(safety_), torch.from_numpy(clearance_)
+    return safety(depth, sensing_radius), clearance(cfg, depth)
+
+
 def smoothness(
     cfg: RewardConfig,
     command: Tensor,
@@ -71,6 +89,10 @@ def smoothness(
     v is the velocity command (the control input the penalty is meant to smooth), a the
     vehicle's acceleration.
     """
+    if perception_kernels.wanted(command, None):
+        return torch.from_numpy(kernels.smoothness(
+            command.numpy(), command_1.numpy(), command_2.numpy(), accel.numpy(), accel_1.numpy(),
+            cfg.lambda_v, cfg.lambda_a))
     dv = (command - command_1).norm(dim=-1) + (command_1 - command_2).norm(dim=-1)
     return -cfg.lambda_v * dv - cfg.lambda_a * (accel - accel_1).norm(dim=-1)
 

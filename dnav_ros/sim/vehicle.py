@@ -14,6 +14,8 @@ import torch
 from torch import Tensor
 
 from dnav_ros.perception import euler_to_matrix
+from dnav_ros.perception import kernels as perception_kernels
+from dnav_ros.sim import kernels
 from dnav_ros.sim.config import VehicleConfig
 
 GRAVITY = 9.81
@@ -72,6 +74,18 @@ class Vehicle:
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
         """Advance dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler."""
         cfg = self.cfg
+        if perception_kernels.wanted(self.position, None):  # CPU: the kernel, on new tensors
+            self.position, self.velocity = self.position.clone(), self.velocity.clone()
+            self.acceleration, self.yaw = torch.empty_like(self.velocity), self.yaw.clone()
+            self.rotation = torch.empty_like(self.rotation)
+            kernels.vehicle_step(
+                command.float().numpy(), yaw_target.float().numpy(), dt, cfg.max_speed,
+                cfg.max_accel, cfg.max_yaw_rate, GRAVITY, self.tau.numpy(),
+                self.position.numpy(), self.velocity.numpy(), self.acceleration.numpy(),
+                self.yaw.numpy(), self.rotation.numpy(),
+            )
+            self.odom_position = self._noisy(self.position)
+            return
         speed = command.norm(dim=-1, keepdim=True)
         command = command * (cfg.max_speed / speed.clamp_min(cfg.max_speed))
         accel = (command - self.velocity) / self.tau[:, None]
