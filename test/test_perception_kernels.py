@@ -213,3 +213,22 @@ def test_scan_depth_matches_a_one_frame_history():
     assert torch.equal(fast, expected)
     # torch's float32 atan2/asin may put a point within ~1e-6 rad of a cell edge across it.
     assert int((~torch.isclose(ref, fast, atol=1e-5)).sum()) <= 3
+
+
+def test_action_to_velocity_matches_torch(monkeypatch):
+    """Sec. III.F's scaling on both paths: per-axis clamp, the norm clamp to v_max, the
+    rotation by psi_0, and NaN kept (the navigator holds on a non-finite command)."""
+    from dnav_ros.perception import action_to_velocity
+
+    gen = torch.Generator().manual_seed(5)
+    action = torch.randn(500, 3, generator=gen) * 1.5  # many beyond [-1, 1]
+    action[7, 1] = float("nan")
+    psi0 = (torch.rand(500, generator=gen) * 2 - 1) * math.pi
+    out = {}
+    for path in ("kernel", "torch"):
+        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        out[path] = action_to_velocity(action, psi0, 3.0)
+    torch.testing.assert_close(out["kernel"], out["torch"], atol=1e-5, rtol=1e-5, equal_nan=True)
+    assert out["kernel"][7].isnan().all() and torch.isfinite(out["kernel"][8:]).all()
+    speed = out["torch"].norm(dim=-1)
+    assert speed[8:].max() <= 3.0 + 1e-5 and (speed[8:] > 2.999).any()

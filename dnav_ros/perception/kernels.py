@@ -564,6 +564,32 @@ def scan_depth(
     return torch.from_numpy(depth[:, : h * w].reshape(b, h, w))
 
 
+@nb.njit(inline="always", **JIT)
+def _unit_clamp(a):
+    """Clamp to [-1, 1] keeping NaN a NaN (as torch.clamp), so a broken policy output still
+    reads as non-finite downstream."""
+    return np.float32(-1.0) if a < -1.0 else np.float32(1.0) if a > 1.0 else a
+
+
+@nb.njit(**JIT)
+def _action_velocity(action, psi0, max_speed, out):
+    vmax = np.float32(max_speed)
+    for b in range(action.shape[0]):
+        x, y, z = _unit_clamp(action[b, 0]) * vmax, _unit_clamp(action[b, 1]) * vmax, \
+            _unit_clamp(action[b, 2]) * vmax
+        c, s = math.cos(psi0[b]), math.sin(psi0[b])
+        vx, vy = c * x - s * y, s * x + c * y
+        k = vmax / max(math.sqrt(vx * vx + vy * vy + z * z), vmax)
+        out[b, 0], out[b, 1], out[b, 2] = vx * k, vy * k, z * k
+
+
+def action_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:
+    """:func:`~dnav_ros.perception.observation.action_to_velocity` in one call."""
+    out = np.empty((action.shape[0], 3), np.float32)
+    _action_velocity(action.float().numpy(), psi0.float().numpy(), max_speed, out)
+    return torch.from_numpy(out)
+
+
 @nb.njit(**JIT)
 def _goal_state(position, velocity, acceleration, target, final, positions, head, max_speed,
                 psi0, offsets, order, state):

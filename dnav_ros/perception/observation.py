@@ -160,8 +160,10 @@ def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor
     """Normalised action [B,3] in [-1,1] (goal-aligned frame) -> world ENU velocity [B,3].
 
     Scaled by v_max (Sec. III.F), with the norm clamped to v_max too: three axes at full scale
-    would otherwise ask for sqrt(3) v_max.
+    would otherwise ask for sqrt(3) v_max. On CPU the numba kernel (one call).
     """
+    if kernels.wanted(action, None):
+        return kernels.action_velocity(action.detach(), psi0, max_speed)
     v = rotate_z(action.clamp(-1.0, 1.0) * max_speed, psi0)  # goal-aligned -> ENU
     speed = v.norm(dim=-1, keepdim=True)
     return v * (max_speed / speed.clamp_min(max_speed))
