@@ -24,7 +24,7 @@ import signal
 import traceback
 import weakref
 from collections.abc import Callable, Sequence
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from typing import Any
 from unittest import mock
 
@@ -209,24 +209,35 @@ class ParallelNavEnv:
             self.close()
             raise
 
-    def _gather(self) -> list[Any]:
-        replies, errors = [], []
-        for (lo, hi), conn in zip(self.shares, self._conns, strict=True):
-            try:
-                status, reply = conn.recv()
-            except EOFError:
-                status, reply = "error", "the worker process died"
-            if status == "error":
-                errors.append(f"simulator worker for envs {lo}..{hi - 1}:\n{reply}")
-            replies.append(reply)
+    def _gather(self, on_reply: Callable[[int], None] | None = None) -> list[Any]:
+        """The workers' replies in share order, taken as they arrive; ``on_reply(share)`` runs
+        on each good one meanwhile (copying a share's results while the slower worker
+        finishes)."""
+        replies: list[Any] = [None] * len(self._conns)
+        errors: dict[int, str] = {}
+        waiting = {conn: share for share, conn in enumerate(self._conns)}
+        while waiting:
+            for conn in wait(list(waiting)):
+                share = waiting.pop(conn)
+                try:
+                    status, replies[share] = conn.recv()
+                except EOFError:
+                    status, replies[share] = "error", "the worker process died"
+                lo, hi = self.shares[share]
+                if status == "error":
+                    errors[share] = f"simulator worker for envs {lo}..{hi - 1}:\n{replies[share]}"
+                elif on_reply is not None:
+                    on_reply(share)
         if errors:
-            raise RuntimeError("\n".join(errors))
+            raise RuntimeError("\n".join(errors[share] for share in sorted(errors)))
         return replies
 
-    def _all(self, command: str, arg: Any = None) -> list[Any]:
-        """Send ``command`` to every worker and collect the replies. Any failure on the way
-        (a worker's error or death, an interrupt while waiting) closes the pool: replies left
-        unread would otherwise answer the next command."""
+    def _all(
+        self, command: str, arg: Any = None, on_reply: Callable[[int], None] | None = None
+    ) -> list[Any]:
+        """Send ``command`` to every worker and collect the replies (see _gather). Any failure
+        on the way (a worker's error or death, an interrupt while waiting) closes the pool:
+        replies left unread would otherwise answer the next command."""
         if not self._close.alive:
             raise RuntimeError("ParallelNavEnv is closed")
         try:
@@ -237,31 +248,50 @@ class ParallelNavEnv:
                     raise RuntimeError(
                         f"simulator worker for envs {lo}..{hi - 1}:\nthe worker process died"
                     ) from None
-            return self._gather()
+            return self._gather(on_reply)
         except BaseException:
             self.close()
             raise
 
+    def _copied(
+        self, command: str, sources: Sequence[Tensor], batch_axes: Sequence[int]
+    ) -> tuple[list[Any], list[Tensor]]:
+        """Run ``command`` and copy the shared ``sources`` out, each share's slice (along its
+        batch axis) as soon as its worker replies, so results stay valid after the next step.
+        numpy copies, on this thread: torch's clone of the larger results (0.3-0.7 MB at 256
+        envs) runs on the OpenMP pool, whose threads sleep through the wait for the workers,
+        and waking them cost 0.2-0.4 ms per tensor."""
+        copies = [np.empty(x.shape, x.numpy().dtype) for x in sources]
+
+        def copy_share(share: int) -> None:
+            lo, hi = self.shares[share]
+            for src, dst, axis in zip(sources, copies, batch_axes, strict=True):
+                index = (slice(None),) * axis + (slice(lo, hi),)
+                dst[index] = src.numpy()[index]
+
+        replies = self._all(command, on_reply=copy_share)
+        return replies, [torch.from_numpy(x) for x in copies]
+
     def reset(self) -> Observation:
         """Start a new episode in every env and return the first observation."""
-        self._all("reset")
-        return Observation(*map(_copy, self._shared.obs))
+        obs = self._shared.obs
+        return Observation(*self._copied("reset", obs, [0] * len(obs))[1])
 
     def step(self, action: Tensor) -> StepResult:
         """NavEnv.step over all the shares at once."""
         shared = self._shared
         shared.action.copy_(action.detach())
-        episodes = _merge([e for e in self._all("step") if e])
-        done, terminated, truncated = _copy(shared.flags)
-        terms = _copy(shared.terms)
+        sources = (*shared.obs, shared.reward, shared.flags, shared.terms)
+        replies, copies = self._copied("step", sources, [0] * (len(shared.obs) + 1) + [1, 1])
+        *obs, reward, (done, terminated, truncated), terms = copies
         return StepResult(
-            Observation(*map(_copy, shared.obs)),
-            _copy(shared.reward),
+            Observation(*obs),
+            reward,
             done,
             terminated,
             truncated,
             dict(zip(TERMS, terms, strict=True)),
-            episodes,
+            _merge([e for e in replies if e]),
         )
 
     def call(self, function: Callable[..., Any], *args: Any) -> list[Any]:
@@ -277,13 +307,6 @@ class ParallelNavEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _copy(x: Tensor) -> Tensor:
-    """A copy by numpy, on this thread: torch's clone of the larger results (0.3-0.7 MB at 256
-    envs) runs on the OpenMP pool, whose threads have gone to sleep during the wait for the
-    workers, and waking them cost 0.2-0.4 ms per tensor, ~0.9 ms a step against ~0.15."""
-    return torch.from_numpy(x.numpy().copy())
 
 
 def _merge(parts: Sequence[dict[str, np.ndarray]]) -> dict[str, Tensor]:
