@@ -180,24 +180,23 @@ class NavEnv:
         """New episodes for the envs in bool mask ``envs`` (world, vehicle, targets, counters)."""
         ids = np.flatnonzero(envs)
         self.world.generate(ids)
-        mask = self._t(envs, torch.bool)
+        index = self._t(ids, torch.long)  # index writes: a masked one finds its envs each time
         start = self._t(self.world.start[ids])
         if self.cfg.way_goal:
             points = np.concatenate((self.world.ring_centre[ids], self.world.goal[ids, None]), 1)
         else:
             points = self.world.goal[ids, None]
-        self.targets[mask] = self._t(points)
-        self.active[mask] = 0
-        first = self.targets[mask, 0]
+        self.targets.index_copy_(0, index, self._t(points))
+        self.active.index_fill_(0, index, 0)
+        first = self.targets[index, 0]
         yaw = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
-        self.vehicle.reset(mask, start, yaw)
+        self.vehicle.reset(self._t(envs, torch.bool), start, yaw)
         self.motion.reset(envs)
         self.ring_stage[ids] = 0
         self.steps[ids] = 0
-        self.commands[:, mask] = 0.0
-        self.prev_accel[mask] = 0.0
-        self.episode_return[mask] = 0.0
-        self.speed_sum[mask] = 0.0
+        self.commands.index_fill_(1, index, 0.0)
+        for counter in (self.prev_accel, self.episode_return, self.speed_sum):
+            counter.index_fill_(0, index, 0.0)
 
     # ---------------------------------------------------------------------------------- API
     def reset(self) -> Observation:
@@ -335,15 +334,15 @@ class NavEnv:
         """D_t [n,H,W] of the envs in bool mask ``done``: their latest scan, seen from the
         current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)
-        envs = self._t(done, torch.bool)
+        index = self._t(ids, torch.long)
         return scan_depth(
             self.pcfg,
             self._t(self.lidar.points[ids]),
             self._t(self.lidar.valid[ids], torch.bool),
-            self.scan_rotation[envs],
-            self.scan_position[envs],
-            self.vehicle.odom_position[envs],
-            self.target[envs],
+            self.scan_rotation[index],
+            self.scan_position[index],
+            self.vehicle.odom_position[index],
+            self.target[index],
         )
 
     def _episode_metrics(

@@ -61,15 +61,15 @@ class Vehicle:
 
     def reset(self, envs: Tensor, position: Tensor, yaw: Tensor) -> None:
         """Hover at ``position`` [n,3] facing ``yaw`` [n] for the envs in bool mask ``envs``."""
-        n = int(envs.sum())
-        self.position[envs] = position
-        self.velocity[envs] = 0.0
-        self.acceleration[envs] = 0.0
-        self.yaw[envs] = yaw
-        self.rotation[envs] = attitude(self.acceleration[envs], yaw)
-        u = torch.rand(n, generator=self.gen, device=self.gen.device).to(self.tau.device)
-        self.tau[envs] = self.cfg.tau_min + (self.cfg.tau_max - self.cfg.tau_min) * u
-        self.odom_position[envs] = self._noisy(position)
+        ids = envs.nonzero().squeeze(1)  # once: each masked write would look them up again
+        self.position.index_copy_(0, ids, position)
+        self.velocity.index_fill_(0, ids, 0.0)
+        self.acceleration.index_fill_(0, ids, 0.0)
+        self.yaw.index_copy_(0, ids, yaw)
+        self.rotation.index_copy_(0, ids, attitude(self.acceleration[ids], yaw))
+        u = torch.rand(len(ids), generator=self.gen, device=self.gen.device).to(self.tau.device)
+        self.tau.index_copy_(0, ids, self.cfg.tau_min + (self.cfg.tau_max - self.cfg.tau_min) * u)
+        self.odom_position.index_copy_(0, ids, self._noisy(position))
 
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
         """Advance dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler."""
