@@ -17,12 +17,22 @@ os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(params=["kernel", "torch"])
-def per_point_path(request, monkeypatch):
-    """Run a perception test on both implementations of the per-point work: the numba kernels
-    (the CPU default) and the torch ops (the reference and CUDA path). One semantics, one
-    set of tests."""
+@pytest.fixture
+def choose_path(monkeypatch):
+    """``choose_path("kernel" | "torch")`` switches the CPU work with two implementations (the
+    perception's per-point work, the simulator's vehicle step and reward terms) for the rest
+    of the test: to compare the two paths within one test."""
     from dnav_ros.perception import kernels
 
-    monkeypatch.setattr(kernels, "wanted", lambda points, compiled: request.param == "kernel")
+    def choose(path: str) -> None:
+        monkeypatch.setattr(kernels, "wanted", lambda points, compiled: path == "kernel")
+
+    return choose
+
+
+@pytest.fixture(params=["kernel", "torch"])
+def per_point_path(request, choose_path):
+    """Run a test on both implementations: the numba kernels (the CPU default) and the torch
+    ops (the reference and CUDA path). One semantics, one set of tests."""
+    choose_path(request.param)
     return request.param

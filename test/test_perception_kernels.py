@@ -17,8 +17,8 @@ from dnav_ros.eval.scan_sequence import scan_sequence
 from dnav_ros.perception import (
     PerceptionConfig,
     ScanHistory,
-    current_depth,
     kernels,
+    observe,
     scan_depth,
 )
 from dnav_ros.perception.frames import reference_yaw, yaw_matrix
@@ -106,7 +106,7 @@ def test_sampling_matches_torch(envs, compact):
         assert torch.allclose(near_ref, (nearest - centroid).norm(dim=1), atol=1e-5)
 
 
-def test_levelled_history_matches_torch(monkeypatch):
+def test_levelled_history_matches_torch(choose_path):
     """Eq. 2's levelling, NaN/inf and radius drops of ScanHistory.push on both paths."""
     cloud = next(iter(scan_sequence(20000, seed=5)))
     body = cloud.points_body.clone()
@@ -115,7 +115,7 @@ def test_levelled_history_matches_torch(monkeypatch):
     valid = torch.rand(1, len(body), generator=torch.Generator().manual_seed(0)) > 0.1
     stored = {}
     for path in ("kernel", "torch"):
-        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        choose_path(path)
         for envs, compact in ((1, True), (2, False)):
             history = ScanHistory(CFG, envs, max_points=None if compact else 20000)
             history.push(body.expand(envs, -1, -1), valid.expand(envs, -1),
@@ -194,8 +194,8 @@ def test_goal_state_matches_torch():
 
 
 def test_scan_depth_matches_a_one_frame_history():
-    """The terminal-step D_t: the kernel's one call gives a one-frame history's newest grid,
-    to the bit on the compiled path and up to cell-edge rounding on the torch one."""
+    """The terminal-step D_t: the kernel's one call gives observe's grid of a one-frame
+    history holding that scan, to the bit, and the torch path's up to cell-edge rounding."""
     one = dataclasses.replace(CFG, history=1)
     seqs = [next(iter(scan_sequence(20000, seed=i))) for i in range(3)]
     body = torch.stack([s.points_body for s in seqs])
@@ -206,7 +206,8 @@ def test_scan_depth_matches_a_one_frame_history():
     target = position + torch.tensor([[20.0, 5.0, 0.0], [-3.0, -9.0, 1.0], [0.0, 30.0, -0.5]])
     history = ScanHistory(one, 3, max_points=20000, compiled=True)
     history.push(body, valid, rotation, scan_position)
-    expected = current_depth(one, history, position, target)
+    expected = observe(one, history, position, torch.zeros(3, 3), torch.zeros(3, 3), target,
+                       torch.ones(3, dtype=torch.bool)).depth[:, 0]
     fast = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=True)
     ref = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=False)
     assert (expected < CFG.sensing_radius).sum() > 40 * 3  # the scenes are in range
@@ -215,7 +216,7 @@ def test_scan_depth_matches_a_one_frame_history():
     assert int((~torch.isclose(ref, fast, atol=1e-5)).sum()) <= 3
 
 
-def test_action_to_velocity_matches_torch(monkeypatch):
+def test_action_to_velocity_matches_torch(choose_path):
     """Sec. III.F's scaling on both paths: per-axis clamp, the norm clamp to v_max, the
     rotation by psi_0, and NaN kept (the navigator holds on a non-finite command)."""
     from dnav_ros.perception import action_to_velocity
@@ -226,7 +227,7 @@ def test_action_to_velocity_matches_torch(monkeypatch):
     psi0 = (torch.rand(500, generator=gen) * 2 - 1) * math.pi
     out = {}
     for path in ("kernel", "torch"):
-        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        choose_path(path)
         out[path] = action_to_velocity(action, psi0, 3.0)
     torch.testing.assert_close(out["kernel"], out["torch"], atol=1e-5, rtol=1e-5, equal_nan=True)
     assert out["kernel"][7].isnan().all() and torch.isfinite(out["kernel"][8:]).all()

@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 from dnav_ros.perception import (
     PerceptionConfig,
     ScanHistory,
-    current_depth,
     euler_to_matrix,
     observe,
+    scan_depth,
 )
 
 pytestmark = pytest.mark.usefixtures("per_point_path")
@@ -195,25 +195,22 @@ def test_batched_matches_single_env_runs():
         assert torch.allclose(batched.state[i], single.state[0], atol=1e-6)
 
 
-@pytest.mark.parametrize("compact", [False, True], ids=["fixed", "compact"])
-def test_current_depth_is_observes_newest_grid(compact):
-    """current_depth (the terminal-step D_t) is observe's depth[:, 0], to the bit, whichever
-    ring slot holds each env's newest scan."""
-    envs = 1 if compact else 3
-    history = ScanHistory(CFG, batch_size=envs, max_points=None if compact else 900)
+def test_scan_depth_is_observes_newest_grid():
+    """scan_depth (the terminal-step D_t, from the scan alone) is observe's depth[:, 0] for a
+    history whose newest frame is that scan, to the bit on each path."""
+    envs = 3
+    history = ScanHistory(CFG, batch_size=envs, max_points=900)
     for k in range(5):
         rot = torch.stack([pose(0.1 * env + 0.05 * k, 0.02 * k) for env in range(envs)])
-        pos = torch.tensor([[0.2 * k, 0.1 * env, 1.4] for env in range(envs)])
-        pts = torch.stack([world_to_body(static_world(env + k, n=900), rot[env], pos[env])
+        scan_pos = torch.tensor([[0.2 * k, 0.1 * env, 1.4] for env in range(envs)])
+        pts = torch.stack([world_to_body(static_world(env + k, n=900), rot[env], scan_pos[env])
                            for env in range(envs)])
-        scanned = torch.arange(envs) <= k  # env e skips its first e scans: heads differ
-        history.push(pts, None, rot, pos, scanned=scanned)
-    assert compact or len(set(history.head.tolist())) > 1
-    pos = pos + torch.tensor([0.3, -0.2, 0.1])  # moved since the newest scan
-    target = torch.tensor([[8.0, 3.0, 1.5], [-4.0, 6.0, 2.0], [1.0, -9.0, 0.5]])[:envs]
+        history.push(pts, None, rot, scan_pos)
+    pos = scan_pos + torch.tensor([0.3, -0.2, 0.1])  # moved since the newest scan
+    target = torch.tensor([[8.0, 3.0, 1.5], [-4.0, 6.0, 2.0], [1.0, -9.0, 0.5]])
     obs = observe(CFG, history, pos, torch.zeros(envs, 3), torch.zeros(envs, 3), target,
                   torch.ones(envs, dtype=torch.bool))
-    depth = current_depth(CFG, history, pos, target)
+    depth = scan_depth(CFG, pts, None, rot, scan_pos, pos, target)
     assert (depth < CFG.sensing_radius).sum() > 20 * envs  # the scenes are in range
     assert torch.equal(depth, obs.depth[:, 0])
 

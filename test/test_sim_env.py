@@ -216,10 +216,8 @@ def test_reward_terms_on_hand_made_states() -> None:
     assert rewards.total(terms).item() == sum(range(len(rewards.TERMS)))
 
 
-def test_reward_kernels_match_torch(monkeypatch) -> None:
+def test_reward_kernels_match_torch(choose_path) -> None:
     """The CPU kernels of eqs. 9-12 against the torch terms on random states."""
-    from dnav_ros.perception import kernels
-
     cfg = RewardConfig()
     gen = torch.Generator().manual_seed(4)
     b = 3000
@@ -230,7 +228,7 @@ def test_reward_kernels_match_torch(monkeypatch) -> None:
     depth[::4] = depth[::4].clamp_min(0.6)  # no cell within the 0.5 m buffer
     out = {}
     for path in ("kernel", "torch"):
-        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        choose_path(path)
         out[path] = (
             rewards.progress(cfg, vel, pos, target),
             rewards.smoothness(cfg, *commands, accel, accel_1),

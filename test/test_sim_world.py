@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 
 import numpy as np
@@ -90,7 +91,8 @@ def test_layout_population_follows_the_config() -> None:
     assert ((rate >= wc.rotation_rate[0]) & (rate <= wc.rotation_rate[1])).all()
     assert (world.rot_rate > 0).any() and (world.rot_rate < 0).any()  # both senses
     rot = world.boxes[:, world.rot_boxes]
-    np.testing.assert_array_equal(rot[..., 6], np.cos(world.rot_yaw))
+    # numba's cos and numpy's may differ in the last bit (SIMD builds).
+    np.testing.assert_allclose(rot[..., 6], np.cos(world.rot_yaw), rtol=0, atol=1e-15)
     assert ((2 * rot[..., 3] >= wc.bar_length[0]) & (2 * rot[..., 3] <= wc.bar_length[1])).all()
     axis = world.capsules[..., 3:6] - world.capsules[..., :3]
     length = np.linalg.norm(axis, axis=-1)
@@ -133,6 +135,35 @@ def test_generation_is_seeded_per_env_and_episode() -> None:
     c = World(cfg, 3, seed=5)
     c.generate(np.arange(3))
     assert not np.array_equal(c.boxes, first)
+
+
+# sha256 (first 16 hex) of two episodes of 4 envs, seed 7, of each preset, as laid out by the
+# plain numpy generator that sim/layout.py replaced (5eff803): the compiled layouts are those.
+LAYOUT_DIGESTS = {
+    "dense_static": "f698cc767fc63ba3",
+    "simple_dynamic": "bf889e1c56121a3d",
+    "medium_dynamic": "fb9f2d8087135b2a",
+    "complex_dynamic": "a70ce635367faf0d",
+    "ring_crossing": "60313d2fcd78c9c0",
+    "empty": "dd144f40f7dcf5fe",
+}
+
+
+@pytest.mark.parametrize("scenario", sorted(LAYOUT_DIGESTS))
+def test_layouts_are_pinned(scenario: str) -> None:
+    """A seed's episodes do not change with the code (evaluation seeds and the tables in
+    docs/results.md are tied to them). Change a digest only when the layouts are meant to
+    change, and say so."""
+    fields = ("boxes", "cylinders", "spheres", "capsules", "start", "goal", "ring_centre",
+              "ring_normal", "mover_anchor", "mover_target", "mover_speed", "mover_timer",
+              "rot_yaw", "rot_rate", "ball_velocity", "ball_travelled", "ball_wait")
+    world = World(load_scenario(scenario).world, 4, seed=7)
+    digest = hashlib.sha256()
+    for _ in range(2):
+        world.generate(np.arange(4))
+        for name in fields:
+            digest.update(np.ascontiguousarray(getattr(world, name), np.float64).tobytes())
+    assert digest.hexdigest()[:16] == LAYOUT_DIGESTS[scenario]
 
 
 def test_dynamic_obstacles_move_rotate_and_balls_are_thrown_across_the_path() -> None:
@@ -228,8 +259,7 @@ def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     gen = torch.Generator().manual_seed(0)
     cfg = VehicleConfig(odom_noise_std=0.3)
     v = Vehicle(cfg, 2000, torch.device("cpu"), gen)
-    every = torch.ones(2000, dtype=torch.bool)
-    v.reset(every, torch.tensor([5.0, 5.0, 1.0]).repeat(2000, 1), torch.zeros(2000))
+    v.reset(torch.arange(2000), torch.tensor([5.0, 5.0, 1.0]).repeat(2000, 1), torch.zeros(2000))
     command = torch.tensor([1.0, 0.0, 0.0]).repeat(2000, 1)
     steps = round(cfg.tau_min / 0.05)
     for _ in range(steps):
@@ -258,7 +288,7 @@ def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
 def test_yaw_turns_toward_target_at_bounded_rate() -> None:
     gen = torch.Generator().manual_seed(0)
     v = Vehicle(VehicleConfig(max_yaw_rate=1.0), 1, torch.device("cpu"), gen)
-    v.reset(torch.ones(1, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1))
+    v.reset(torch.arange(1), torch.zeros(1, 3), torch.zeros(1))
     v.step(torch.zeros(1, 3), torch.tensor([math.pi / 2]), 0.05)
     assert v.yaw.item() == pytest.approx(0.05)
     v.yaw = torch.tensor([3.1])  # the short way round, across +-pi
@@ -266,18 +296,16 @@ def test_yaw_turns_toward_target_at_bounded_rate() -> None:
     assert v.yaw.item() == pytest.approx(3.15 - 2 * math.pi, abs=1e-6)
 
 
-def test_vehicle_kernel_matches_torch(monkeypatch) -> None:
+def test_vehicle_kernel_matches_torch(choose_path) -> None:
     """The CPU kernel of Vehicle.step against the torch reference on random states: speed and
     acceleration limits active, yaws all round the circle."""
-    from dnav_ros.perception import kernels
-
     b = 4000
     states = {}
     for path in ("kernel", "torch"):
-        monkeypatch.setattr(kernels, "wanted", lambda points, compiled, path=path: path == "kernel")
+        choose_path(path)
         v = Vehicle(VehicleConfig(tau_min=0.2, tau_max=0.8), b, torch.device("cpu"),
                     torch.Generator().manual_seed(0))
-        v.reset(torch.ones(b, dtype=torch.bool), torch.zeros(b, 3), torch.zeros(b))
+        v.reset(torch.arange(b), torch.zeros(b, 3), torch.zeros(b))
         g = torch.Generator().manual_seed(3)  # the same states on both paths
         v.velocity = torch.randn(b, 3, generator=g) * 2.0
         v.yaw = (torch.rand(b, generator=g) * 2 - 1) * math.pi

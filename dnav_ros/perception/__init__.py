@@ -12,7 +12,6 @@ from dnav_ros.perception.motion import MotionEstimator
 from dnav_ros.perception.observation import (
     Observation,
     action_to_velocity,
-    current_depth,
     observe,
     scan_depth,
 )
@@ -25,7 +24,6 @@ __all__ = [
     "ScanHistory",
     "action_to_velocity",
     "advance_target",
-    "current_depth",
     "euler_to_matrix",
     "observe",
     "quaternion_to_matrix",

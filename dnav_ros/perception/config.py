@@ -52,6 +52,11 @@ class PerceptionConfig:
             raise ValueError(f"PerceptionConfig: invalid {bad} in {self}")
 
     @property
+    def keep_radius(self) -> float:
+        """How far from where it was seen a stored point is kept: r_s + history_margin."""
+        return self.sensing_radius + self.history_margin
+
+    @property
     def n_bins_azimuth(self) -> int:
         return self.n_azimuth // self.bin_azimuth_cells
 

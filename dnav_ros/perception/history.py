@@ -57,7 +57,7 @@ class ScanHistory:
         self.positions = torch.zeros(batch_size, t, 3, device=self.device)
         self.head = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self.filled = torch.zeros(batch_size, dtype=torch.bool, device=self.device)
-        self._keep_radius = cfg.sensing_radius + cfg.history_margin
+        self._keep_radius = cfg.keep_radius
         self._frames = torch.arange(t, device=self.device)
 
     @property

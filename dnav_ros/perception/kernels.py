@@ -507,24 +507,6 @@ def _reference(b, position, target, positions, psi0, offsets):
 
 
 @nb.njit(**JIT)
-def _references(position, target, positions, psi0, offsets):
-    for b in range(position.shape[0]):
-        _reference(b, position, target, positions, psi0, offsets)
-
-
-def reference(
-    history_positions: Tensor, position: Tensor, target: Tensor
-) -> tuple[Tensor, Tensor]:
-    """psi0 [B] and offsets [B,T,3]: goal_state's, without the frame order and the state."""
-    b, t, _ = history_positions.shape
-    psi0 = np.empty(b, np.float32)
-    offsets = np.empty((b, t, 3), np.float32)
-    _references(position.float().numpy(), target.float().numpy(), history_positions.numpy(),
-                psi0, offsets)
-    return torch.from_numpy(psi0), torch.from_numpy(offsets)
-
-
-@nb.njit(**JIT)
 def _scan_depths(points_body, valid, rotation, keep_radius2, far, scan_position, position, target,
                  consts, ints, cell_bin, depth):
     """Per env: its scan levelled as a history stores it, then gridded from the current pose

@@ -106,29 +106,6 @@ def observe(
     return Observation(depth, sampled, mask, state, psi0, selected, bins)
 
 
-def current_depth(
-    cfg: PerceptionConfig,
-    history: ScanHistory,
-    position: Tensor,
-    target: Tensor,
-    compiled: bool | None = None,
-) -> Tensor:
-    """D_t [B,H,W] alone, as :func:`observe` returns it in ``depth[:, 0]``: the newest scan
-    gridded in the current goal-aligned frame, without the older frames, the saliency, the
-    sampling and the state (R_s and R_c of eqs. 10-11 at a terminal step)."""
-    compiled = kernels.wanted(history.points, history.compiled if compiled is None else compiled)
-    envs = torch.arange(history.batch_size, device=history.device)
-    newest = (envs, history.head)
-    points = history.stored()[newest][:, None]  # [B,1,3,N]
-    positions = history.positions[newest][:, None]
-    if compiled:  # observe's psi_0 and offsets, to the bit
-        psi0, offsets = kernels.reference(positions, position, target)
-    else:
-        psi0, offsets = reference_yaw(position, target), positions - position[:, None, :]
-    counts = history.counts[newest][:, None]
-    return project(cfg, points, offsets, psi0, counts, compiled).depth[:, 0]
-
-
 def scan_depth(
     cfg: PerceptionConfig,
     points_body: Tensor,
@@ -139,21 +116,22 @@ def scan_depth(
     target: Tensor,
     compiled: bool | None = None,
 ) -> Tensor:
-    """D_t [B,H,W] of one scan per env, seen from the current pose: what :func:`current_depth`
-    gives for a history whose newest frame is that scan (points_body [B,N,3] body frame, valid
-    [B,N] or None, taken at body->world ``rotation`` [B,3,3] and ``scan_position`` [B,3]; the
-    current ``position`` and ``target`` [B,3]). The terminal step's D_t of a finished
-    simulated episode. ``compiled`` as for :func:`observe` (default: the numba kernel on CPU,
-    one call; else through a one-frame ScanHistory)."""
+    """D_t [B,H,W] of one scan per env, seen from the current pose: :func:`observe`'s
+    ``depth[:, 0]`` for a history whose newest frame is that scan (points_body [B,N,3] body
+    frame, valid [B,N] or None, taken at body->world ``rotation`` [B,3,3] and
+    ``scan_position`` [B,3]; the current ``position`` and ``target`` [B,3]). The terminal
+    step's D_t of a finished simulated episode. ``compiled`` as for :func:`observe`
+    (default: the numba kernel on CPU, one call; else through a one-frame ScanHistory)."""
     if kernels.wanted(points_body, compiled):
-        return kernels.scan_depth(cfg, points_body, valid, rotation,
-                                  cfg.sensing_radius + cfg.history_margin, FAR, scan_position,
-                                  position, target)
+        return kernels.scan_depth(cfg, points_body, valid, rotation, cfg.keep_radius, FAR,
+                                  scan_position, position, target)
     one = dataclasses.replace(cfg, history=1)
     history = ScanHistory(one, points_body.shape[0], max_points=points_body.shape[1],
                           device=points_body.device, compiled=False)
     history.push(points_body, valid, rotation, scan_position)
-    return current_depth(one, history, position, target)
+    offsets = history.positions - position[:, None, :]  # eq. 3's p_t-k - p_t, of the one frame
+    return project(one, history.stored(), offsets, reference_yaw(position, target),
+                   history.counts, compiled=False).depth[:, 0]
 
 
 def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:

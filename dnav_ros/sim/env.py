@@ -90,8 +90,8 @@ class NavEnv:
         self.seed = seed
         self.scan_every = cfg.scan_every
         self.world = World(cfg.world, b, seed, env_offset)
-        keep = self.pcfg.sensing_radius + self.pcfg.history_margin
-        cull = None if full_range_scans else keep + 3.0 * cfg.lidar.range_noise_std + 0.01
+        noise = 3.0 * cfg.lidar.range_noise_std + 0.01
+        cull = None if full_range_scans else self.pcfg.keep_radius + noise
         own_seed = batch_seed(seed, env_offset)
         self.lidar = Lidar(cfg.lidar, b, own_seed, cull)
         self.gen = torch.Generator().manual_seed(own_seed)
@@ -190,7 +190,7 @@ class NavEnv:
         self.active.index_fill_(0, index, 0)
         first = self.targets[index, 0]
         yaw = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
-        self.vehicle.reset(self._t(envs, torch.bool), start, yaw)
+        self.vehicle.reset(index, start, yaw)
         self.motion.reset(envs)
         self.ring_stage[ids] = 0
         self.steps[ids] = 0
@@ -261,7 +261,7 @@ class NavEnv:
         scanned = (self.steps + self.phase) % self.scan_every == 0
         self._cast(scanned)
         done_t = self._t(done, torch.bool)
-        terminal_depth = self._current_depth(done) if done.any() else None
+        terminal_depth = self._terminal_depth(done) if done.any() else None
         self.speed_sum += v.velocity.norm(dim=-1)
         episodes = self._episode_metrics(done, collision, out, truncated, reached, crossed)
         partial = sum(terms.values())  # safety and clearance are added once D_t is known
@@ -330,7 +330,7 @@ class NavEnv:
         self.ring_stage[second] = 2
         return first, second
 
-    def _current_depth(self, done: np.ndarray) -> Tensor:
+    def _terminal_depth(self, done: np.ndarray) -> Tensor:
         """D_t [n,H,W] of the envs in bool mask ``done``: their latest scan, seen from the
         current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)

@@ -1,5 +1,6 @@
 """Compiled (numba) ray casting and surface distances against the world's analytic primitives,
-and the obstacles' motion.
+the obstacles' motion, and the CPU paths of the vehicle step and the reward terms (float32, one
+loop each; the torch code in ``vehicle.py`` and ``rewards.py`` is their reference).
 
 Primitive rows (float64, one array per kind, [B, n, cols], every env the same counts):
 
@@ -587,17 +588,16 @@ def move_obstacles(rng, dt, boxes, lin_box_start, cylinders, lin_cyl_start, rot_
             row[6], row[7] = math.cos(rot_yaw[b, i]), math.sin(rot_yaw[b, i])
 
 
-_F32 = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 _PI32, _TWO_PI32 = np.float32(math.pi), np.float32(2.0 * math.pi)
 
 
-@nb.njit(inline="always", **_F32)
+@nb.njit(**_HELPER)
 def _wrap(a):
     """wrap_angle: (a + pi) mod 2 pi - pi, the divisor's sign (torch.remainder's)."""
     return (a + _PI32) % _TWO_PI32 - _PI32
 
 
-@nb.njit(**_F32)
+@nb.njit(**_JIT)
 def vehicle_step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, tau,
                  position, velocity, acceleration, yaw, rotation):
     """:meth:`~dnav_ros.sim.vehicle.Vehicle.step` on the CPU, float32 in place: one loop
@@ -634,7 +634,7 @@ def vehicle_step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gr
 
 # Reward terms of eqs. 9-12 on the CPU, float32, one loop each (the torch functions of
 # :mod:`dnav_ros.sim.rewards` are the reference and the CUDA path; the reward tests run both).
-@nb.njit(**_F32)
+@nb.njit(**_JIT)
 def progress(velocity, position, target, near_radius, near_scale):
     out = np.empty(velocity.shape[0], np.float32)
     for b in range(velocity.shape[0]):
@@ -647,13 +647,13 @@ def progress(velocity, position, target, near_radius, near_scale):
     return out
 
 
-@nb.njit(inline="always", **_F32)
+@nb.njit(**_HELPER)
 def _distance(a, b, i):
     dx, dy, dz = a[i, 0] - b[i, 0], a[i, 1] - b[i, 1], a[i, 2] - b[i, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@nb.njit(**_F32)
+@nb.njit(**_JIT)
 def smoothness(command, command_1, command_2, accel, accel_1, lambda_v, lambda_a):
     out = np.empty(command.shape[0], np.float32)
     lv, la = np.float32(lambda_v), np.float32(lambda_a)
@@ -663,7 +663,7 @@ def smoothness(command, command_1, command_2, accel, accel_1, lambda_v, lambda_a
     return out
 
 
-@nb.njit(**_F32)
+@nb.njit(**_JIT)
 def depth_terms(depth, sensing_radius, safety_buffer, collision_scale):
     """Eq. 10's R_s and eq. 11's R_c of each grid D_t [B,H,W]."""
     n_b = depth.shape[0]
@@ -675,6 +675,8 @@ def depth_terms(depth, sensing_radius, safety_buffer, collision_scale):
         for v in range(depth.shape[1]):
             for u in range(depth.shape[2]):
                 total += depth[b, v, u]
+                # min() skips a NaN cell where torch's amin would return NaN; the grids
+                # never hold NaN (empty cells are r_s).
                 nearest = min(nearest, depth[b, v, u])
         safety[b] = total / np.float32(depth.shape[1] * depth.shape[2]) - np.float32(
             sensing_radius)

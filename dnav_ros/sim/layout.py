@@ -5,8 +5,8 @@ static boxes and cylinders, linear movers, rotating bars, thin wires and balls, 
 clear of start, goal and rings by rejection sampling. numba runs numpy's own Generator
 (bit generator and distributions), so the draws are numpy's; the arithmetic is numpy's too
 (no fastmath). The layouts are those of the plain numpy code this replaced, bit for bit
-(checked on every preset); as ~150 small numpy calls a layout took about 0.8 ms, here about
-0.1 ms (docs/simulator.md).
+(``test_layouts_are_pinned`` holds every preset to that code's digests); as ~150 small numpy
+calls a layout took 0.74-1.0 ms, here 0.12-0.25 ms (docs/simulator.md).
 
 Rows are written in the layouts of :mod:`dnav_ros.sim.kernels`, in the row order documented in
 :mod:`dnav_ros.sim.world`.
@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import namedtuple
-from typing import Any
 
 import numba as nb
 import numpy as np
@@ -31,7 +30,7 @@ _JIT = {"cache": True, "nogil": True}  # no fastmath: numpy's rounding, draw for
 LayoutParams = namedtuple("LayoutParams", [f.name for f in dataclasses.fields(WorldConfig)])
 
 
-def layout_params(cfg: WorldConfig) -> Any:
+def layout_params(cfg: WorldConfig) -> LayoutParams:
     """The config's values as a LayoutParams, typed as the dataclass declares them (a YAML
     ``5`` for a float field would otherwise compile an integer variant)."""
     values = []

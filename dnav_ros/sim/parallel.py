@@ -296,7 +296,8 @@ class ParallelNavEnv:
 
     def call(self, function: Callable[..., Any], *args: Any) -> list[Any]:
         """``function(env, *args)`` in every worker at once (a module-level function, since it
-        is pickled), with that worker's NavEnv; the results in share order."""
+        is pickled), with that worker's NavEnv; the results in share order. It runs in the
+        worker's inference mode: tensors it creates cannot be used for autograd."""
         return self._all("call", (function, args))
 
     def close(self) -> None:

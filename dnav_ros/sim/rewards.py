@@ -10,12 +10,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from dnav_ros.perception import kernels as perception_kernels
 from dnav_ros.sim import kernels
 from dnav_ros.sim.config import RewardConfig
+
+
+def _np(t: Tensor) -> np.ndarray:
+    """What a reward kernel reads: float32, outside autograd (the rewards are never
+    differentiated)."""
+    return t.detach().float().numpy()
+
 
 TERMS = (
     "constant",
@@ -37,7 +45,7 @@ def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tens
     """
     if perception_kernels.wanted(velocity, None):
         return torch.from_numpy(kernels.progress(
-            velocity.numpy(), position.numpy(), target.numpy(), cfg.near_goal_radius,
+            _np(velocity), _np(position), _np(target), cfg.near_goal_radius,
             cfg.near_goal_scale))
     delta = target - position
     dist = delta.norm(dim=-1)
@@ -70,7 +78,7 @@ def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float) -> tupl
     """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (on CPU in
     one pass over the grids)."""
     if perception_kernels.wanted(depth, None):
-        safety_, clearance_ = kernels.depth_terms(depth.numpy(), sensing_radius,
+        safety_, clearance_ = kernels.depth_terms(_np(depth), sensing_radius,
                                                   cfg.safety_buffer, cfg.collision_scale)
         return torch.from_numpy(safety_), torch.from_numpy(clearance_)
     return safety(depth, sensing_radius), clearance(cfg, depth)
@@ -91,7 +99,7 @@ def smoothness(
     """
     if perception_kernels.wanted(command, None):
         return torch.from_numpy(kernels.smoothness(
-            command.numpy(), command_1.numpy(), command_2.numpy(), accel.numpy(), accel_1.numpy(),
+            _np(command), _np(command_1), _np(command_2), _np(accel), _np(accel_1),
             cfg.lambda_v, cfg.lambda_a))
     dv = (command - command_1).norm(dim=-1) + (command_1 - command_2).norm(dim=-1)
     return -cfg.lambda_v * dv - cfg.lambda_a * (accel - accel_1).norm(dim=-1)

@@ -59,9 +59,9 @@ class Vehicle:
         self.tau = torch.full((b,), cfg.tau_min, device=device)
         self.odom_position = self.position.clone()
 
-    def reset(self, envs: Tensor, position: Tensor, yaw: Tensor) -> None:
-        """Hover at ``position`` [n,3] facing ``yaw`` [n] for the envs in bool mask ``envs``."""
-        ids = envs.nonzero().squeeze(1)  # once: each masked write would look them up again
+    def reset(self, ids: Tensor, position: Tensor, yaw: Tensor) -> None:
+        """Hover at ``position`` [n,3] facing ``yaw`` [n] for the envs of index ``ids`` [n]
+        (indices, not a mask: each masked write would look the envs up again)."""
         self.position.index_copy_(0, ids, position)
         self.velocity.index_fill_(0, ids, 0.0)
         self.acceleration.index_fill_(0, ids, 0.0)
@@ -74,7 +74,9 @@ class Vehicle:
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
         """Advance dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler."""
         cfg = self.cfg
-        if perception_kernels.wanted(self.position, None):  # CPU: the kernel, on new tensors
+        if perception_kernels.wanted(self.position, None):
+            # CPU: the kernel writes new tensors, as the torch path does, because callers keep
+            # the previous ones (the env's prev_accel is the last step's acceleration).
             self.position, self.velocity = self.position.clone(), self.velocity.clone()
             self.acceleration, self.yaw = torch.empty_like(self.velocity), self.yaw.clone()
             self.rotation = torch.empty_like(self.rotation)
