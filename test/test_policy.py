@@ -147,3 +147,20 @@ def test_checkpoint_round_trip(tmp_path):
     assert pcfg == PCFG and ncfg == NCFG and extra == {"steps": 12}
     for (name, a), (_, b) in zip(net.state_dict().items(), again.state_dict().items(), strict=True):
         assert torch.equal(a, b), name
+
+
+def test_training_can_start_from_an_exported_model(tmp_path):
+    """load_checkpoint of an exported model (what `dnav train --init builtin:dnav_base` does)
+    rebuilds the whole network, critic and log_std included, with the sidecar's configs."""
+    net = network(seed=6)
+    torch.nn.init.normal_(net.critic.weight, std=0.5)
+    export_policy(net, PCFG, NCFG, tmp_path / "m.pt", onnx=False, metadata={"steps": 3})
+    again, pcfg, ncfg, extra = load_checkpoint(tmp_path / "m.pt")
+    assert pcfg == PCFG and ncfg == NCFG and extra == {"exported": {"steps": 3}}
+    for (name, a), (_, b) in zip(net.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
+    shipped = load_policy("builtin:dnav_base", freeze=False)
+    rebuilt, *_ = load_checkpoint("builtin:dnav_base")
+    inputs = example_inputs(shipped.perception, batch=4)
+    with torch.no_grad():
+        assert torch.equal(DeterministicActor(rebuilt.eval())(*inputs), shipped.module(*inputs))

@@ -69,7 +69,21 @@ def save_checkpoint(
     )
 
 
-def load_checkpoint(path: str | Path) -> tuple[DNavNetwork, PerceptionConfig, NetworkConfig, dict]:
+def load_checkpoint(
+    spec: str | Path,
+) -> tuple[DNavNetwork, PerceptionConfig, NetworkConfig, dict]:
+    """Network, perception and network configurations and ``extra`` of a dnav checkpoint, or of
+    an exported model (``builtin:NAME``, or a ``.pt`` beside its sidecar): its TorchScript
+    module holds the whole network, critic and log_std included, so training can start from a
+    shipped policy (``extra`` is then ``{"exported": <the sidecar's metadata>}``)."""
+    path = resolve_model(spec)
+    if sidecar_path(path).exists():
+        policy = load_policy(path, freeze=False)
+        network = DNavNetwork(policy.perception, policy.network)
+        weights = policy.module.state_dict()  # DeterministicActor's: "network." + ours
+        network.load_state_dict({k.removeprefix("network."): v for k, v in weights.items()})
+        return network, policy.perception, policy.network, {
+            "exported": policy.sidecar.get("metadata", {})}
     data = torch.load(path, map_location="cpu", weights_only=True)
     if data.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")

@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
                    help="default: the resumed run's stage, else base")
     p.add_argument("--run", required=True, help="run directory (checkpoints, TensorBoard, log)")
     p.add_argument("--config", help="YAML with TrainConfig fields (CLI flags override it)")
-    p.add_argument("--init", help="start from this dnav checkpoint (mission stage: the base run's)")
+    p.add_argument("--init", help="start from this dnav checkpoint (mission stage: the base "
+                   "run's) or exported model (builtin:dnav_base, a .pt with its sidecar)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --run with its own settings (flags override them)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available)")
@@ -66,7 +67,7 @@ def _train(args: argparse.Namespace) -> int:
     checkpoint = train(
         tcfg,
         Path(args.run),
-        init=Path(args.init) if args.init else None,
+        init=args.init,
         resume=args.resume,
         device=args.device,
     )

@@ -194,14 +194,15 @@ def train(
     tcfg: TrainConfig,
     run: Path,
     *,
-    init: Path | None = None,
+    init: str | Path | None = None,
     resume: bool = False,
     device: str | None = None,
 ) -> Path:
     """Train into ``run/``; returns the final dnav checkpoint path.
 
-    ``init``: start from another run's checkpoint (stage 2 from stage 1); its perception and
-    network configurations are adopted. ``resume``: continue ``run/`` where it stopped.
+    ``init``: start from another run's checkpoint (stage 2 from stage 1) or an exported model
+    (``builtin:dnav_base``); its perception and network configurations are adopted.
+    ``resume``: continue ``run/`` where it stopped.
     """
     run.mkdir(parents=True, exist_ok=True)
     set_threads(tcfg.threads)
