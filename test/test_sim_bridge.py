@@ -39,8 +39,8 @@ SCENARIO, SEED = "empty", 0
 DOMAIN = own_domain(1)
 # Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
 HORIZON = 400
-# Lock-step ticks the DDS flight must match the in-process one for (36 with the shipped model:
-# margin for a later model whose first cell-edge float rounding comes sooner).
+# Lock-step ticks the DDS flight must match the in-process one for (36 with the model shipped
+# before 2026-12-16: margin for a model whose first cell-edge float rounding comes sooner).
 MATCHED_TICKS = 25
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -126,10 +126,11 @@ def test_trajectory_file_describes_the_flown_episode(flight):
     np.testing.assert_allclose(data["goal"], [goals[0].x, goals[0].y, goals[0].z], atol=1e-4)
 
 
-def test_lock_step_closed_loop_runs_to_an_outcome(flight):
+def test_lock_step_closed_loop_reaches_the_goal(flight):
+    """The two-process flight of the shipped model reaches the goal of the easy preset."""
     ep = flight["episode"]
     assert ep["scenario"] == SCENARIO and ep["seed"] == SEED
-    assert ep["outcome"] in ("success", "collision", "out_of_bounds", "timeout")
+    assert ep["outcome"] == "success", ep
     assert 1 <= ep["steps"] <= HORIZON and ep["min_distance_m"] > 0
     counts = flight["summary"]["topics"]
     # Lock-step: one command per odometry (simulated tick), clouds at the 10 Hz scan rate. The
@@ -143,7 +144,8 @@ def test_lock_step_flight_is_the_simulators_own_closed_loop(flight):
     """The whole onboard path over DDS -- cloud encoding, frames, pose lookup, motion estimate,
     perception, policy, cmd_vel -- flies the episode the simulator flies with the same policy
     in-process, tick for tick, until float rounding (quaternion vs matrix attitude) first puts
-    a point on the other side of a cell edge (shipped model, empty seed 0: after 36 ticks)."""
+    a point on the other side of a cell edge (empty seed 0, the model shipped before 2026-12-16:
+    after 36 ticks)."""
     from dnav_ros.eval.evaluate import model_controller
     from dnav_ros.policy import load_policy
     from dnav_ros.sim.config import load_scenario
