@@ -6,7 +6,9 @@ fixed sleep: DDS discovery takes anywhere from milliseconds to ~3 s (REFERENCE.m
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -102,6 +104,21 @@ def own_domain(offset: int) -> int:
     nodes that other modules destroyed a moment ago can linger in discovery and be counted as
     matched, which breaks "wait until matched"."""
     return (int(os.environ["ROS_DOMAIN_ID"]) + offset) % 232
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 20.0) -> None:
+    """SIGTERM and wait; a node still running after ``timeout`` first prints its threads'
+    stacks (SIGUSR1, nodes/entry.py) into the test's output, is killed, and fails the test."""
+    proc.terminate()
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGUSR1)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(2.0)  # time to write the stacks; it does not exit on SIGUSR1
+        proc.kill()
+        proc.wait()
+        raise
 
 
 def dnav_process(args: Sequence[str], domain_id: int | None = None, **kwargs: Any

@@ -22,6 +22,7 @@ from ros_helpers import (  # noqa: F401 (one_torch_thread: autouse)
     model_under_test,
     one_torch_thread,
     own_domain,
+    stop_process,
 )
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
@@ -106,9 +107,7 @@ def flight(model, tmp_path_factory):
     finally:
         summary = writer.close()
         for proc in procs:
-            proc.terminate()
-        for proc in procs:
-            proc.wait(20)
+            stop_process(proc)
     assert finished and episodes, "the closed loop produced no episode outcome"
     return {"episode": episodes[0], "bag": bag_dir, "summary": summary, "model": model,
             "trajectory": trajectory}

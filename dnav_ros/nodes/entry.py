@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import faulthandler
+import signal
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -24,6 +26,9 @@ def run_node(
     ``ros2 launch`` stopping us are normal exits; the node is destroyed and rclpy shut down
     whichever way ``spin`` ends.
     """
+    # `kill -USR1 <pid>` prints every thread's Python stack to stderr: where a node that does
+    # not stop, or stops responding, is stuck.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     try:
