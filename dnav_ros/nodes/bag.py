@@ -416,6 +416,7 @@ def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: f
          clock: bool = True, topics: Sequence[str] | None = None,
          wait_subscribers: float = 0.0) -> dict[str, Any]:
     import rclpy
+    from rclpy.duration import Duration
 
     from dnav_ros.dds import isolate_dds
 
@@ -438,6 +439,10 @@ def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: f
                     time.sleep(max(0.0, due - time.monotonic()))
         except KeyboardInterrupt:
             pass
+        # A reliable topic's last messages may still be unacknowledged when the loop ends;
+        # destroying the node now would drop them (seen: the last of 30, once in ~10 runs).
+        for publisher in player.publishers.values():
+            publisher.wait_for_all_acked(Duration(seconds=1.0))
         return {"published": player.published, "loops": player.loops}
     finally:
         node.destroy_node()
