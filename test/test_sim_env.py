@@ -96,6 +96,30 @@ def test_flying_away_leaves_the_arena_out_of_bounds() -> None:
     assert last.episodes["success"].tolist() == [False]
 
 
+def test_climbing_leaves_the_flight_volume_or_hits_the_drawn_roof() -> None:
+    """The presets have no roof: climbing past the 4.5 m top of the flight volume is out of
+    bounds. An episode that drew a roof ends in a collision 0.3 m below it instead."""
+    cfg = load_scenario("empty")
+    up = torch.tensor([[0.0, 0.0, 1.0]])
+    for probability, outcome, other in ((0.0, "out_of_bounds", "collision"),
+                                        (1.0, "collision", "out_of_bounds")):
+        world = dataclasses.replace(cfg.world, ceiling_probability=probability)
+        env = NavEnv(dataclasses.replace(cfg, world=world), batch_size=1, seed=5, device="cpu")
+        env.reset()
+        roof = float(env.world.ceiling[0])
+        assert math.isinf(roof) == (probability == 0.0)
+        limit = min(cfg.world.size[2], roof - cfg.collision_radius)
+        for _ in range(100):
+            height = float(env.vehicle.position[0, 2])
+            result = env.step(up)
+            if bool(result.done[0]):
+                break
+        ep = result.episodes
+        assert ep[outcome].tolist() == [True] and ep[other].tolist() == [False]
+        # It ended on the tick that crossed the limit (at most 3 m/s: 0.15 m a tick).
+        assert limit - 0.2 < height <= limit
+
+
 def test_ring_crossing_rewards_checkpoints_and_gates_the_goal() -> None:
     cfg = load_scenario("ring_crossing")
     cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, n_static=0, n_linear=0))

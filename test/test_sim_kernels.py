@@ -88,8 +88,13 @@ def test_surface_distances_closed_form() -> None:
     boxes = np.repeat(box(2.0, 1.0, 1.0, 0.5, 0.6, 0.5)[None], 3, 0)
     empty = {c: np.zeros((3, 0, c)) for c in (5, 4, 7)}
     out = np.zeros(3)
-    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], 4.5, out)
+    roof = np.array([np.inf, np.inf, 4.5])  # per env: only the third has a ceiling
+    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], roof, out)
     np.testing.assert_allclose(out, [0.4, 0.2, 0.1], atol=1e-12)  # box face, floor, ceiling
+    # No roof (inf, through the fastmath flags): 4.4 m up, the nearest surface is the floor.
+    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], np.full(3, np.inf),
+                             out)
+    np.testing.assert_allclose(out, [0.4, 0.2, 4.4], atol=1e-12)
 
 
 def _cast(
@@ -107,7 +112,7 @@ def _cast(
         np.arange(len(dirs)),
         np.ones(b, bool),
         *world.arrays(),
-        world.cfg.size[2],
+        world.ceiling,
         cfg.min_range,
         cfg.max_range,
         cfg.range_noise_std,
@@ -121,16 +126,19 @@ def _cast(
 
 
 def test_floor_and_ceiling_are_hit() -> None:
-    world = World(WorldConfig(n_static=0), 1, seed=0)
+    world = World(WorldConfig(n_static=0), 2, seed=0)
+    world.ceiling[0] = 4.5  # env 0 has a roof, env 1 none (inf)
     down, up = math.radians(-7), math.radians(52)
     dirs = np.array(
         [[math.cos(down), 0, math.sin(down)], [math.cos(up), 0, math.sin(up)], [1, 0, 0]]
     )
-    points, valid = _cast(world, np.array([[20.0, 20.0, 1.0]]), dirs, max_range=20.0)
-    ranges = np.linalg.norm(points[0], axis=-1)
+    points, valid = _cast(world, np.array([[20.0, 20.0, 1.0]] * 2), dirs, max_range=20.0)
+    ranges = np.linalg.norm(points, axis=-1)
     assert valid[0].tolist() == [True, True, False]  # the horizontal ray has nothing to hit
-    assert ranges[0] == pytest.approx(1.0 / math.sin(-down), rel=1e-6)
-    assert ranges[1] == pytest.approx(3.5 / math.sin(up), rel=1e-6)
+    assert ranges[0, 0] == pytest.approx(1.0 / math.sin(-down), rel=1e-6)
+    assert ranges[0, 1] == pytest.approx(3.5 / math.sin(up), rel=1e-6)
+    assert valid[1].tolist() == [True, False, False]  # no roof: the upward ray is lost too
+    assert ranges[1, 0] == pytest.approx(1.0 / math.sin(-down), rel=1e-6)
 
 
 def test_ray_through_ring_hole_hits_nothing_and_bar_is_hit() -> None:
@@ -158,6 +166,7 @@ def test_culling_matches_brute_force(scenario: str) -> None:
     world = World(cfg.world, b, seed=5)
     world.generate(np.arange(b))
     world.advance(0.05, world.start, world.goal)  # balls in flight too
+    world.ceiling[::2] = 4.0  # roofs over half the envs: both kinds of upward ray
     rng = np.random.default_rng(0)
     origins = world.start + rng.uniform(0.2, 0.6, (b, 1)) * (world.goal - world.start)
     # Tilted sensors (roll, pitch up to 25 deg) so world azimuth != body azimuth + yaw.
@@ -178,7 +187,7 @@ def test_culling_matches_brute_force(scenario: str) -> None:
             ray_order(dirs, sectors) if sectors > 1 else np.arange(len(dirs)),
             np.ones(b, bool),
             *world.arrays(),
-            cfg.world.size[2],
+            world.ceiling,
             0.1,
             10.0,
             0.0,
@@ -209,7 +218,7 @@ def test_cast_order_does_not_change_the_scan() -> None:
         points = np.zeros((3, len(dirs), 3), np.float32)
         valid = np.zeros((3, len(dirs)), bool)
         kernels.cast_scans(origins, rot, np.ascontiguousarray(dirs.T), order, np.ones(3, bool),
-                           *world.arrays(), cfg.world.size[2], 0.1, 10.0, 0.05, 0.1,
+                           *world.arrays(), world.ceiling, 0.1, 10.0, 0.05, 0.1,
                            np.uint64(9), 64, points, valid)
         scans.append((points, valid))
     assert 0.3 < scans[0][1].mean() < 0.95  # obstacles, floor and dropout all at work

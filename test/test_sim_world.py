@@ -166,6 +166,114 @@ def test_layouts_are_pinned(scenario: str) -> None:
     assert digest.hexdigest()[:16] == LAYOUT_DIGESTS[scenario]
 
 
+def _obstacle_top(world: World) -> np.ndarray:
+    """Height [B] of each env's highest obstacle point (0: no obstacle above the floor)."""
+    tops = (
+        world.boxes[..., 2] + world.boxes[..., 5],
+        world.cylinders[..., 3],
+        world.spheres[..., 2] + world.spheres[..., 3],
+        np.maximum(world.capsules[..., 2], world.capsules[..., 5]) + world.capsules[..., 6],
+    )
+    return np.max([t.max(-1, initial=0.0) for t in tops], axis=0)
+
+
+@pytest.mark.parametrize("scenario", ["empty", "dense_static", "complex_dynamic"])
+def test_presets_have_no_roof(scenario: str) -> None:
+    """Outdoor and tall-hall flights have no roof within range, nor do the presets: no return
+    above the tallest obstacle, and in the empty arena every return is on the floor."""
+    cfg = load_scenario(scenario)
+    b = 4
+    world = World(cfg.world, b, seed=3)
+    world.generate(np.arange(b))
+    world.advance(0.05, world.start, world.goal)
+    assert np.isinf(world.ceiling).all()
+    lidar = Lidar(dataclasses.replace(cfg.lidar, n_rays=6000), b, seed=0)
+    rot = np.repeat(np.eye(3)[None], b, 0)
+    # At the starts (clear of obstacles), 1 m up: low enough for the -7 deg rays to reach the
+    # floor within range.
+    origins = world.start.copy()
+    origins[:, 2] = 1.0
+    points, valid = lidar.scan(world, origins, rot, np.ones(b, bool), frame=0)
+    top = _obstacle_top(world)
+    if scenario == "empty":
+        assert (top == 0.0).all()
+    for e in range(b):
+        z = points[e][valid[e]][:, 2] + 1.0
+        assert len(z) > 50
+        assert z.max() < top[e] + 0.1  # 5 sd of the 2 cm range noise
+
+
+def test_a_roofed_episode_returns_its_ceiling_at_the_drawn_height() -> None:
+    wc = WorldConfig(n_static=0, ceiling_probability=1.0)
+    b = 3
+    world = World(wc, b, seed=1)
+    world.generate(np.arange(b))
+    roof = world.ceiling
+    assert ((roof >= wc.ceiling_height[0]) & (roof <= wc.ceiling_height[1])).all()
+    assert len(set(roof.tolist())) == b  # drawn per episode
+    uav = np.array([[20.0, 20.0, 1.0]] * b)
+    lidar = Lidar(LidarConfig(n_rays=4000, range_noise_std=0.0), b, seed=0)
+    points, valid = lidar.scan(world, uav, np.repeat(np.eye(3)[None], b, 0), np.ones(b, bool), 0)
+    for e in range(b):
+        z = points[e][valid[e]][:, 2].astype(np.float64) + 1.0
+        up = z > 0.5  # the rest are floor returns
+        assert up.sum() > 1000
+        np.testing.assert_allclose(z[up], roof[e], atol=1e-5)
+    below = uav.copy()
+    below[:, 2] = roof - 0.4
+    np.testing.assert_allclose(world.surface_distance(below), 0.4, atol=1e-12)
+
+
+def test_roof_probability_and_heights_follow_the_config() -> None:
+    wc = WorldConfig(n_static=0, ceiling_probability=0.3)
+    n = 4000
+    world = World(wc, n, seed=2)
+    world.generate(np.arange(n))
+    roofed = np.isfinite(world.ceiling)
+    # Binomial sd sqrt(0.3 * 0.7 / 4000) = 0.0072: the tolerance is 4 sd.
+    assert roofed.mean() == pytest.approx(0.3, abs=0.03)
+    height = world.ceiling[roofed]
+    assert height.min() >= 3.0 and height.max() <= 4.5
+    # Uniform on [3.0, 4.5]: sd of the mean 0.43 / sqrt(1200) = 0.0125, the tolerance 4 sd.
+    assert height.mean() == pytest.approx(3.75, abs=0.05)
+
+
+def test_roofs_are_reproducible_and_leave_the_layouts_alone() -> None:
+    plain = load_scenario("medium_dynamic").world
+    cfg = dataclasses.replace(plain, ceiling_probability=0.5)
+    a, b, c = World(cfg, 6, seed=0), World(cfg, 6, seed=0), World(plain, 6, seed=0)
+    a.generate(np.arange(6))
+    b.generate(np.arange(6)[::-1])
+    c.generate(np.arange(6))
+    np.testing.assert_array_equal(a.ceiling, b.ceiling)
+    assert np.isfinite(a.ceiling).any() and np.isinf(a.ceiling).any()
+    for name in ("boxes", "cylinders", "capsules", "start", "goal", "mover_target"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(c, name))
+    snap = a.snapshot()
+    first = a.ceiling.copy()
+    a.generate(np.arange(6))  # the next episodes draw their own roofs
+    assert not np.array_equal(a.ceiling, first)
+    a.restore(snap)
+    np.testing.assert_array_equal(a.ceiling, first)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"ceiling_probability": 1.5},
+        {"ceiling_probability": -0.1},
+        {"ceiling_height": (4.0, 3.5)},
+        {"ceiling_height": (0.0, 4.5)},
+        # Within 0.3 m of a start or goal at 2.5 m.
+        {"ceiling_probability": 0.3, "ceiling_height": (2.7, 4.5)},
+    ],
+)
+def test_roof_config_is_validated(bad: dict[str, object]) -> None:
+    with pytest.raises(ValueError, match="ceiling"):
+        WorldConfig(**bad)
+    WorldConfig(height_range=(0.5, 3.5))  # no roofs drawn: their heights do not matter
+
+
 def test_dynamic_obstacles_move_rotate_and_balls_are_thrown_across_the_path() -> None:
     cfg = dataclasses.replace(
         WorldConfig(),
@@ -238,8 +346,9 @@ def test_scan_pattern_non_repetitive_in_fov_and_noise_model() -> None:
     hist, _ = np.histogram(az, bins=12, range=(-180, 180))
     assert hist.min() > 0.8 * hist.mean()  # the whole circle, evenly
 
-    # Range noise std and dropout, measured on ceiling returns in an empty arena.
+    # Range noise std and dropout, measured on ceiling returns in an empty arena with a roof.
     world = World(WorldConfig(n_static=0), 1, seed=0)
+    world.ceiling[0] = 4.5
     uav, rot, every = np.array([[20.0, 20.0, 1.0]]), np.eye(3)[None], np.ones(1, bool)
     clean = Lidar(LidarConfig(n_rays=20000, range_noise_std=0.0), 1, 0)
     noisy = Lidar(LidarConfig(n_rays=20000, range_noise_std=0.05, dropout=0.2), 1, 0)

@@ -11,7 +11,14 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from dnav_ros.policy import load_checkpoint, load_policy
 from dnav_ros.train.config import TrainConfig
 from dnav_ros.train.layout import ObservationLayout
-from dnav_ros.train.trainer import AGENT_STATE, CHECKPOINT, PROGRESS, build, train
+from dnav_ros.train.trainer import (
+    AGENT_STATE,
+    CHECKPOINT,
+    PROGRESS,
+    build,
+    train,
+    training_scenario,
+)
 
 
 def test_layout_pack_unpack_round_trip():
@@ -47,7 +54,8 @@ def test_smoke_training_run(tmp_path):
     assert extra["step"] == 48 and extra["train"]["envs"] == 4
     assert all(torch.isfinite(p).all() for p in network.parameters())
     # The update really ran: weights moved away from a fresh build with the same seed.
-    agent, *_ = build(tcfg, tmp_path / "fresh")
+    agent, env, *_ = build(tcfg, tmp_path / "fresh")
+    assert env._env.cfg == training_scenario(tcfg)  # roofs drawn in training
     fresh = agent.policy.network.state_dict()
     assert any(not torch.equal(v, fresh[k]) for k, v in network.state_dict().items())
     # ... and its losses, as logged to TensorBoard, are finite.
@@ -140,6 +148,26 @@ def test_kill_saves_a_resumable_checkpoint(tmp_path):
     _, _, _, extra = load_checkpoint(run / CHECKPOINT)
     assert 0 < extra["step"] < 100000
     assert (run / AGENT_STATE).exists()
+
+
+def test_training_draws_roofs_that_the_evaluation_presets_lack():
+    """The presets are roofless (evaluation flies them as they are); training lays a roof over
+    ceiling_probability of its episodes, so that low indoor halls still work."""
+    from dataclasses import replace
+
+    from dnav_ros.sim.config import load_scenario
+
+    base = load_scenario("medium_dynamic")
+    assert base.world.ceiling_probability == 0.0
+    assert TrainConfig().ceiling_probability == 0.3
+    assert training_scenario(TrainConfig()) == replace(
+        base, world=replace(base.world, ceiling_probability=0.3))
+    ring = load_scenario("ring_crossing")
+    mission = training_scenario(TrainConfig(stage="mission", ceiling_probability=0.5))
+    assert mission.way_goal and mission.reward.crossing
+    assert mission.world == replace(ring.world, ceiling_probability=0.5)
+    with pytest.raises(ValueError, match="ceiling"):
+        training_scenario(TrainConfig(ceiling_probability=2.0))
 
 
 def test_success_pays_the_learner_the_value_of_holding_at_the_goal():

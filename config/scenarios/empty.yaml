@@ -1,4 +1,4 @@
-# An empty arena (floor and ceiling only): scripted-flight tests and sensor checks.
+# An empty arena (the floor only, no roof): scripted-flight tests and sensor checks.
 name: empty
 world:
   n_static: 0

@@ -51,7 +51,9 @@ class VehicleConfig:
 class WorldConfig:
     """Arena and obstacle population. Sizes in metres, speeds in m/s, rates in rad/s."""
 
-    size: tuple[float, float, float] = (40.0, 40.0, 4.5)  # x, y, z (floor and ceiling hit rays)
+    # x, y, z: the flight volume (leaving it is out of bounds). Only the floor is a surface;
+    # above z there is no roof unless an episode draws one (ceiling_probability).
+    size: tuple[float, float, float] = (40.0, 40.0, 4.5)
     edge_inset: float = 1.0  # start and goal lie this far inside their arena edge
     height_range: tuple[float, float] = (0.5, 2.5)  # start and goal heights
     clearance: float = 1.5  # no static obstacle within this xy radius of start, goal, rings
@@ -61,7 +63,7 @@ class WorldConfig:
     n_linear: int = 0  # dynamic cuboids and cylinders moving toward random targets
     n_rotating: int = 0  # bars / baffles rotating in place about the vertical axis
     dynamic_width: tuple[float, float] = (0.4, 1.1)
-    dynamic_height: tuple[float, float] = (4.0, 6.0)  # tall: clipped by the ceiling
+    dynamic_height: tuple[float, float] = (4.0, 6.0)  # tall: clipped at size[2]
     dynamic_speed: tuple[float, float] = (0.5, 1.0)
     dynamic_box: float = 5.0  # movers' targets lie within +-this of their anchor
     speed_resample_s: float = 2.0
@@ -84,10 +86,20 @@ class WorldConfig:
     ring_bar: float = 0.12  # bar cross-section (thickness in the ring plane and depth)
     ring_height: tuple[float, float] = (1.2, 2.5)
     checkpoint_offset: float = 0.3  # checkpoints this far before / after the ring plane
+    # Outdoor and tall-hall flights have no roof within range, so the presets have none; an
+    # episode has a roof (a surface at z = its height) with this probability...
+    ceiling_probability: float = 0.0
+    ceiling_height: tuple[float, float] = (3.0, 4.5)  # ...at a height drawn uniformly from here
 
     def __post_init__(self) -> None:
         if min(self.size) <= 0 or self.n_static < 0 or self.wire_radius[1] > 0.02:
             raise ValueError(f"WorldConfig: invalid {self}")
+        low, high = self.ceiling_height
+        # Where roofs are drawn, a start or goal at the top of height_range must clear the
+        # lowest by more than the 0.3 m collision radius (SimConfig.collision_radius).
+        roof_clear = self.ceiling_probability == 0.0 or low > self.height_range[1] + 0.3
+        if not (0.0 <= self.ceiling_probability <= 1.0 and 0.0 < low <= high and roof_clear):
+            raise ValueError(f"WorldConfig: invalid ceiling_probability / ceiling_height in {self}")
 
 
 @dataclass(frozen=True)

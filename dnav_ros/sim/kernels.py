@@ -9,10 +9,11 @@ Primitive rows (float64, one array per kind, [B, n, cols], every env the same co
 * sphere   ``cx cy cz r``
 * capsule  ``ax ay az bx by bz r`` -- segment a-b swept by r (thin wires)
 
-Floor (z = 0) and ceiling (z = H) are hit by rays too. Rays are culled per environment first by
-range, then by azimuth: each obstacle's horizontal footprint circle (centre, r_xy) subtends an
-azimuth interval seen from the sensor, and a ray is only tested against the obstacles whose
-interval covers its azimuth sector. This is exact, not approximate: every point of an obstacle
+The floor (z = 0) is hit by rays too, and so is an env's ceiling (z = ceilings[b]) where its
+episode has one (inf: no roof, as outdoors). Rays are culled per environment first by range,
+then by azimuth: each obstacle's horizontal footprint circle (centre, r_xy) subtends an azimuth
+interval seen from the sensor, and a ray is only tested against the obstacles whose interval
+covers its azimuth sector. This is exact, not approximate: every point of an obstacle
 lies within r_xy of its centre horizontally, so its azimuth from the sensor is inside the
 interval. ``n_sectors = 1`` disables the angular culling (the reference used in the tests).
 """
@@ -37,7 +38,7 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
 BOX_COLS, CYL_COLS, SPH_COLS, CAP_COLS = 8, 5, 4, 7
 _EPS = 1e-9
 _TWO_PI = 2.0 * math.pi
-# fastmath without "ninf": the kernels use inf as "no hit".
+# fastmath without "ninf" (nor "nnan"): the kernels use inf as "no hit" and "no ceiling".
 _JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 # The per-ray and per-primitive helpers are inlined into the kernels at numba's IR level, not left
 # to LLVM: the same casts, 7 % faster (measured on the 256-env medium_dynamic scan).
@@ -271,8 +272,9 @@ def _cull(arrays, counts, b, ox, oy, max_range, n_sectors):
 @nb.njit(**_JIT)
 def _ray_geometry(rot, dirs_body, oz, ceiling, max_range, n_sectors, ray_d, ray_t, ray_horiz,
                   ray_sector):
-    """World directions, floor/ceiling range (capped at max_range), horizontal length and
-    world azimuth sector of every ray (branch-free: vectorises)."""
+    """World directions, floor/ceiling range (capped at max_range; an inf ceiling is never
+    reached), horizontal length and world azimuth sector of every ray (branch-free:
+    vectorises)."""
     r00, r01, r02 = rot[0, 0], rot[0, 1], rot[0, 2]
     r10, r11, r12 = rot[1, 0], rot[1, 1], rot[1, 2]
     r20, r21, r22 = rot[2, 0], rot[2, 1], rot[2, 2]
@@ -349,14 +351,14 @@ def _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, firs
 
 
 @nb.njit(**_JIT)
-def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling, min_range,
+def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceilings, min_range,
               max_range, noise_std, dropout, key, n_sectors, out_points, out_valid, ray_d,
               ray_t, ray_horiz, ray_sector, ray_hit):
     """One env's scan; ray_d [3,N], ray_t/ray_horiz/ray_sector/ray_hit [N]: scratch."""
     n_rays = dirs_body.shape[1]
     ox, oy, oz = origins[b, 0], origins[b, 1], origins[b, 2]
     culled = _cull(arrays, counts, b, ox, oy, max_range, n_sectors)
-    _ray_geometry(rotations[b], dirs_body, oz, ceiling, max_range, n_sectors, ray_d, ray_t,
+    _ray_geometry(rotations[b], dirs_body, oz, ceilings[b], max_range, n_sectors, ray_d, ray_t,
                   ray_horiz, ray_sector)
     for i in range(n_rays):
         ray_hit[i] = ray_t[i] < max_range
@@ -367,7 +369,7 @@ def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling, 
 
 @nb.njit(**_JIT)
 def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
-               spheres, capsules, ceiling, min_range, max_range, noise_std, dropout, key,
+               spheres, capsules, ceilings, min_range, max_range, noise_std, dropout, key,
                n_sectors, out_points, out_valid):
     """The scans of envs lo .. hi - 1 (those with ``scan_mask``), with one scratch allocation
     for all of them."""
@@ -379,19 +381,19 @@ def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, c
     ray_hit = np.empty(n_rays, np.bool_)
     for b in range(lo, hi):
         if scan_mask[b]:
-            _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceiling,
+            _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceilings,
                       min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
                       out_valid, ray_d, ray_t, ray_horiz, ray_sector, ray_hit)
 
 
 @nb.njit(parallel=True, **_JIT)
 def _cast_parallel(chunks, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
-                   spheres, capsules, ceiling, min_range, max_range, noise_std, dropout, key,
+                   spheres, capsules, ceilings, min_range, max_range, noise_std, dropout, key,
                    n_sectors, out_points, out_valid):
     n_env = out_valid.shape[0]
     for c in nb.prange(chunks):
         _cast_envs(c * n_env // chunks, (c + 1) * n_env // chunks, origins, rotations,
-                   dirs_body, order, scan_mask, boxes, cylinders, spheres, capsules, ceiling,
+                   dirs_body, order, scan_mask, boxes, cylinders, spheres, capsules, ceilings,
                    min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
                    out_valid)
 
@@ -406,7 +408,7 @@ def cast_scans(
     cylinders: np.ndarray,
     spheres: np.ndarray,
     capsules: np.ndarray,
-    ceiling: float,
+    ceilings: np.ndarray,
     min_range: float,
     max_range: float,
     noise_std: float,
@@ -421,18 +423,19 @@ def cast_scans(
     origins [B,3] sensor positions (world), rotations [B,3,3] body->world, dirs_body [3,N] unit
     ray directions (body frame; one row per axis, the layout the ray loops vectorise over),
     cast in the sequence ``order`` [N] (any permutation gives the same output; see
-    :func:`~dnav_ros.sim.lidar.ray_order`). A return needs min_range <= range < max_range;
-    range noise is applied along the ray (approximately Gaussian: a sum of three uniforms from
-    one hash) and a return is dropped with probability ``dropout``. out_points [B,N,3] float32
+    :func:`~dnav_ros.sim.lidar.ray_order`); ceilings [B] float64 is each env's roof height (inf:
+    none). A return needs min_range <= range < max_range; range noise is applied along the ray
+    (approximately Gaussian: a sum of three uniforms from one hash) and a return is dropped with
+    probability ``dropout``. out_points [B,N,3] float32
     (zeros where invalid) and out_valid [B,N] bool are written for the scanned envs only.
 
     Per env: obstacles within range are bucketed into azimuth sectors, each sector's list sorted
     by the obstacle's nearest possible horizontal distance, so a ray walks its sector front to
     back and stops as soon as that distance exceeds the horizontal reach of its best hit so far
-    (the floor or ceiling bounds most rays to a few metres). Within the footprint's distance
-    band [near, far] a ray's height is monotonic, so one that passes wholly above or below an
-    obstacle's z extent there is skipped without an intersection test, and so is one whose
-    horizontal line misses the footprint circle.
+    (the floor, or a ceiling where there is one, bounds many rays to a few metres). Within the
+    footprint's distance band [near, far] a ray's height is monotonic, so one that passes wholly
+    above or below an obstacle's z extent there is skipped without an intersection test, and so
+    is one whose horizontal line misses the footprint circle.
 
     Per ray, three passes (:func:`_ray_geometry`, :func:`_walk`, :func:`_returns`): the first
     and last are branch-free and vectorise over the rays in index order, which with the
@@ -440,7 +443,7 @@ def cast_scans(
     """
     launch(_cast_envs, _cast_parallel, len(out_valid), (
         origins, rotations, dirs_body, order, scan_mask, boxes, cylinders, spheres, capsules,
-        ceiling, min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
+        ceilings, min_range, max_range, noise_std, dropout, key, n_sectors, out_points,
         out_valid))
 
 
@@ -472,11 +475,11 @@ def sdf(kind, px, py, pz, rows, i):
 
 
 @nb.njit(**_JIT)
-def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, ceiling, out):
+def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, ceilings, out):
     arrays = (boxes, cylinders, spheres, capsules)
     for b in range(lo, hi):
         px, py, pz = positions[b, 0], positions[b, 1], positions[b, 2]
-        best = min(pz, ceiling - pz)
+        best = min(pz, ceilings[b] - pz)  # inf - pz = inf: no ceiling, the floor's distance
         for k in range(4):
             arr = arrays[k][b]
             for j in range(arr.shape[0]):
@@ -488,11 +491,11 @@ def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, c
 
 
 @nb.njit(parallel=True, **_JIT)
-def _surface_parallel(chunks, positions, boxes, cylinders, spheres, capsules, ceiling, out):
+def _surface_parallel(chunks, positions, boxes, cylinders, spheres, capsules, ceilings, out):
     n = positions.shape[0]
     for c in nb.prange(chunks):
         _surface_distances(c * n // chunks, (c + 1) * n // chunks, positions, boxes, cylinders,
-                           spheres, capsules, ceiling, out)
+                           spheres, capsules, ceilings, out)
 
 
 def surface_distance(
@@ -501,15 +504,16 @@ def surface_distance(
     cylinders: np.ndarray,
     spheres: np.ndarray,
     capsules: np.ndarray,
-    ceiling: float,
+    ceilings: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """out[b] = distance from positions[b] to the nearest true surface, floor and ceiling included.
+    """out[b] = distance from positions[b] to the nearest true surface: the obstacles, the floor
+    and env b's ceiling at height ceilings[b] (float64 [B]; inf: none).
 
     Obstacles whose footprint circle is farther than the best distance so far are skipped.
     """
     launch(_surface_distances, _surface_parallel, len(positions),
-           (positions, boxes, cylinders, spheres, capsules, ceiling, out))
+           (positions, boxes, cylinders, spheres, capsules, ceilings, out))
 
 
 @nb.njit(cache=True, nogil=True)

@@ -101,7 +101,7 @@ class Lidar:
             order,
             np.ascontiguousarray(envs, dtype=bool),
             *world.arrays(),
-            world.cfg.size[2],
+            world.ceiling,
             cfg.min_range,
             self.max_range,
             cfg.range_noise_std,

@@ -9,6 +9,9 @@ kind, every env the same counts:
 * spheres: thrown balls
 * capsules: thin wires (static)
 
+Above the floor there is no roof (``ceiling`` inf) unless the episode drew one
+(``WorldConfig.ceiling_probability``): a horizontal surface at ``ceiling[b]``.
+
 Each episode's layout (:mod:`dnav_ros.sim.layout`) comes from its own generator seeded with
 (seed, env, episode), so an episode is reproducible whatever the other environments do;
 obstacle motion draws from one world-wide generator seeded with the seed, so a run is
@@ -72,6 +75,7 @@ class World:
         self.ball_velocity = np.zeros((b, cfg.n_balls, 3))
         self.ball_travelled = np.zeros((b, cfg.n_balls))
         self.ball_wait = np.zeros((b, cfg.n_balls))
+        self.ceiling = np.full(b, np.inf)  # roof height per env, inf: none
         self.episode = np.zeros(b, np.int64)
         self.rng = np.random.default_rng([batch_seed(seed, env_offset), 0x5EED])
 
@@ -98,7 +102,8 @@ class World:
 
     # ---------------------------------------------------------------------------- generation
     def generate(self, envs: np.ndarray) -> None:
-        """Lay out a new episode for each env index in ``envs``."""
+        """Lay out a new episode for each env index in ``envs``, its roof (or none) included."""
+        cfg = self.cfg
         for b in envs.tolist():
             rng = np.random.default_rng([self.seed, self.env_offset + b, int(self.episode[b])])
             self.episode[b] += 1
@@ -109,6 +114,10 @@ class World:
                 self.mover_speed[b], self.mover_timer[b], self.rot_yaw[b], self.rot_rate[b],
                 self.ball_velocity[b], self.ball_travelled[b], self.ball_wait[b],
             )
+            # Drawn after the layout, so the layouts are those of a world without roofs, and
+            # always two draws, so the stream does not depend on the probability.
+            has_roof, height = rng.random(), rng.uniform(*cfg.ceiling_height)
+            self.ceiling[b] = height if has_roof < cfg.ceiling_probability else np.inf
 
     # ------------------------------------------------------------------------------ motion
     def advance(self, dt: float, uav_position: np.ndarray, uav_goal: np.ndarray) -> None:
@@ -155,10 +164,11 @@ class World:
 
     # ------------------------------------------------------------------------------ queries
     def surface_distance(self, positions: np.ndarray) -> np.ndarray:
-        """Distance [B] from each UAV centre to the nearest true surface (floor, ceiling too)."""
+        """Distance [B] from each UAV centre to the nearest true surface (obstacles, floor and
+        the episode's ceiling if it has one)."""
         out = np.empty(self.batch_size)
         kernels.surface_distance(
-            np.ascontiguousarray(positions, dtype=np.float64), *self.arrays(), self.cfg.size[2], out
+            np.ascontiguousarray(positions, dtype=np.float64), *self.arrays(), self.ceiling, out
         )
         return out
 

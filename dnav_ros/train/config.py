@@ -33,6 +33,10 @@ class TrainConfig:
     # have earned, gamma (1 + R_g) / (1 - gamma). Without it hovering beside the goal at +1 a
     # step out-earns arriving (README, Training). False: success is a plain terminal.
     success_hold: bool = True
+    # Chance that a training episode has a roof (at 3.0-4.5 m, WorldConfig.ceiling_height). The
+    # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
+    # low indoor halls must still work, so some episodes have one.
+    ceiling_probability: float = 0.3
     threads: int = 1  # torch/numba threads: on a shared 2-core machine more threads spin and
     # thrash (observed here: a 64-env observation 27x slower with 2 OpenMP threads under load)
     # Simulator worker processes (sim/parallel.py, CPU only), each a NavEnv of envs / sim_workers

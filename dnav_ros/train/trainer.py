@@ -122,6 +122,16 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
 
 
+def training_scenario(tcfg: TrainConfig) -> SimConfig:
+    """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario, with
+    the mission stage's rewards and targets, and roofs drawn with ``tcfg.ceiling_probability``."""
+    sim = load_scenario(tcfg.scenario_name)
+    if tcfg.stage == "mission":
+        # Eq. 14: R_func = R_base + R_cross, R_g only after the crossing; way-goal targets on.
+        sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
+    return replace(sim, world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability))
+
+
 def build(
     tcfg: TrainConfig,
     run: Path,
@@ -129,10 +139,7 @@ def build(
     ncfg: NetworkConfig | None = None,
     device: str | None = None,
 ) -> tuple[DNavPPO, SkrlNavEnv, SequentialTrainerCfg, PerceptionConfig, NetworkConfig]:
-    sim = load_scenario(tcfg.scenario_name)
-    if tcfg.stage == "mission":
-        # Eq. 14: R_func = R_base + R_cross, R_g only after the crossing; way-goal targets on.
-        sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
+    sim = training_scenario(tcfg)
     pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
     ncfg = ncfg or NetworkConfig()
     # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
