@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
@@ -21,6 +22,13 @@ from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import EVAL_SEED_BASE
 
 Controller = Callable[[Observation], Tensor]  # observation -> normalised action [B,3]
+
+
+@runtime_checkable
+class Privileged(Protocol):
+    """A controller that reads the simulator's true state (the expert): bound to each env."""
+
+    def controller(self, env: NavEnv) -> Controller: ...
 
 
 def scenario_for_eval(name: str, odom_noise: float | None = None,
@@ -39,7 +47,7 @@ def scenario_for_eval(name: str, odom_noise: float | None = None,
 
 
 def evaluate(
-    controller: Controller,
+    controller: Controller | Privileged,
     sim: SimConfig,
     episodes: int,
     seed: int,
@@ -68,8 +76,9 @@ def evaluate(
     return {key: value / episodes for key, value in totals.items()}
 
 
-def _run_batch(env: NavEnv, controller: Controller) -> dict[str, float]:
+def _run_batch(env: NavEnv, controller: Controller | Privileged) -> dict[str, float]:
     """Sums of the metrics of each env's first episode."""
+    act = controller.controller(env) if isinstance(controller, Privileged) else controller
     b = env.batch_size
     finished = torch.zeros(b, dtype=torch.bool)
     sums = {"success": 0.0, "collision": 0.0, "timeout": 0.0, "out_of_bounds": 0.0,
@@ -77,7 +86,7 @@ def _run_batch(env: NavEnv, controller: Controller) -> dict[str, float]:
     obs = env.reset()
     with torch.inference_mode():
         while not finished.all():
-            result = env.step(controller(obs))
+            result = env.step(act(obs))
             obs = result.obs
             if not result.episodes:
                 continue

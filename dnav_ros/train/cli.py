@@ -14,9 +14,10 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     del bench_sub
     p = sub.add_parser(
         "train",
-        help="train the policy with PPO (stage base, then mission)",
-        description="Two-stage PPO (Sec. III.F). Runs for hours on a CPU: start it with nohup "
-        "and a log file; it checkpoints every --checkpoint-minutes and resumes with --resume.",
+        help="train the policy: DAgger from the expert (stage imitate), then PPO (base, mission)",
+        description="DAgger warm start from the privileged expert (--stage imitate), then "
+        "two-stage PPO (Sec. III.F). Runs for hours on a CPU: start it with nohup and a log "
+        "file; it checkpoints every --checkpoint-minutes and resumes with --resume.",
     )
     p.add_argument("--stage", choices=STAGES, default=None,
                    help="default: the resumed run's stage, else base")
@@ -61,16 +62,19 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from dnav_ros.train.trainer import train
-
     tcfg = train_config(args)
-    checkpoint = train(
-        tcfg,
-        Path(args.run),
-        init=args.init,
-        resume=args.resume,
-        device=args.device,
-    )
+    if tcfg.stage == "imitate":
+        from dnav_ros.train.dagger import imitate
+
+        if args.device not in (None, "cpu"):
+            raise SystemExit("dnav train --stage imitate: the expert runs on the CPU "
+                             "(--device cpu)")
+        checkpoint = imitate(tcfg, Path(args.run), init=args.init, resume=args.resume)
+    else:
+        from dnav_ros.train.trainer import train
+
+        checkpoint = train(tcfg, Path(args.run), init=args.init, resume=args.resume,
+                           device=args.device)
     if args.export:
         from dnav_ros.policy import export_policy, load_checkpoint
 

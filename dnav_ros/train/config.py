@@ -5,13 +5,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-STAGES = ("base", "mission")
-STAGE_SCENARIO = {"base": "medium_dynamic", "mission": "ring_crossing"}
+# "imitate": DAgger from the privileged expert (train/dagger.py), the warm start of the PPO stages.
+STAGES = ("base", "mission", "imitate")
+STAGE_SCENARIO = {"base": "medium_dynamic", "mission": "ring_crossing", "imitate": "medium_dynamic"}
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active)
+    stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active);
+    # "imitate": DAgger (the PPO settings below are then unused but rollouts: the fit period)
     scenario: str = ""  # empty: the stage's scenario (medium_dynamic / ring_crossing)
     envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
     timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
@@ -43,6 +45,14 @@ class TrainConfig:
     # on one thread: 2 on a 2-core machine overlaps the simulator's Python with its kernels
     # (docs/simulator.md). 1: one NavEnv in the training process.
     sim_workers: int = 1
+    # DAgger (stage imitate): ring buffer of labelled states (~2.4 kB each: 1 M is 2.4 GB),
+    # labels over which the expert's share of episodes decays 1 -> 0, sampled labels trained
+    # per collected label, minibatch and learning rate of the actor-mean MSE fit.
+    dagger_buffer: int = 1_000_000
+    dagger_beta_labels: int = 300_000
+    dagger_updates_per_label: float = 2.0
+    dagger_batch: int = 512
+    dagger_learning_rate: float = 3e-4
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
 

@@ -51,9 +51,11 @@ class DNavPPO(PPO):
         ncfg: NetworkConfig,
         env: SkrlNavEnv,
         start_step: int,
+        init: str | None,
     ) -> None:
+        """``init``: what the run started from (recorded in every checkpoint)."""
         self.run, self.tcfg, self.pcfg, self.ncfg, self.env = run, tcfg, pcfg, ncfg, env
-        self.start_step = start_step
+        self.start_step, self.init = start_step, init
         self.started = self.last_log = self.last_checkpoint = time.monotonic()
         self.logged_step = 0
         self.done_steps = 0  # vectorised steps completed in this process
@@ -100,6 +102,7 @@ class DNavPPO(PPO):
             {
                 "step": self.start_step + self.done_steps,
                 "train": to_dict(self.tcfg),
+                "init": self.init,
                 **self.env.stats.summary(),
             },
         )
@@ -215,10 +218,12 @@ def train(
     set_threads(tcfg.threads)
     pcfg = ncfg = None
     start_step = 0
+    init_label = None if init is None else str(init)
     source = run / CHECKPOINT if resume else init
     if source is not None:
         network, pcfg, ncfg, extra = load_checkpoint(source)
-        start_step = int(extra.get("step", 0)) if resume else 0
+        if resume:
+            start_step, init_label = int(extra.get("step", 0)), extra.get("init")
     agent, env, trainer_cfg, pcfg, ncfg = build(tcfg, run, pcfg, ncfg, device)
     if source is not None:
         agent.policy.network.load_state_dict(network.state_dict())
@@ -226,7 +231,7 @@ def train(
         agent.load(str(run / AGENT_STATE))
     remaining = max(0, tcfg.timesteps - start_step)
     trainer_cfg = replace(trainer_cfg, timesteps=remaining)
-    agent.setup_run(run, tcfg, pcfg, ncfg, env, start_step)
+    agent.setup_run(run, tcfg, pcfg, ncfg, env, start_step, init_label)
     (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
     print(
         f"[dnav train] stage {tcfg.stage}, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
@@ -234,7 +239,7 @@ def train(
         flush=True,
     )
     trainer = SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg)
-    with _interruptible():
+    with interruptible():
         try:
             trainer.train()
         except KeyboardInterrupt as stop:
@@ -250,7 +255,7 @@ def _stop(signum: int, frame: object) -> None:
 
 
 @contextlib.contextmanager
-def _interruptible() -> Iterator[None]:
+def interruptible() -> Iterator[None]:
     """SIGINT and SIGTERM end training through the checkpointing ``finally``. A job started
     in the background (``nohup ... &``) inherits SIGINT ignored, and ``kill`` sends SIGTERM:
     without this both would lose everything since the last wall-clock checkpoint."""

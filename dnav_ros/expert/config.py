@@ -1,0 +1,61 @@
+"""Parameters of the privileged expert (:mod:`dnav_ros.expert.planner`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """A sampling planner over velocity commands, scored on the simulator's ground truth.
+
+    Candidates are headings (relative to the direction to the active target) x climb angles x
+    speeds, plus hover, straight at the target at each speed, and the previous choice. Each is
+    held for ``commit_s`` and then braked, rolled out through the vehicle's own lag model over
+    ``horizon_s`` with the obstacles
+    predicted (linear movers and balls at constant velocity, bars at constant rate).
+    """
+
+    horizon_s: float = 2.0
+    # s each candidate command is held before the rollout brakes (a zero command) for the rest
+    # of the horizon. Holding it throughout (the default) flew better in every scenario than
+    # hold-1 s-then-brake over 2.5 s, which asks each candidate to leave a way to stop
+    # (50 held-out episodes each, SR dense / medium / complex 0.98 / 0.98 / 0.82 against
+    # 0.94 / 0.94 / 0.72, and faster).
+    commit_s: float = 2.0
+    check_s: float = 0.1  # rollout points are checked this often (every 2 control ticks)
+    headings_deg: tuple[float, ...] = (0, 10, 20, 35, 50, 70, 90, 120, 150, 180)  # and -each
+    climbs_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0)
+    speeds: tuple[float, ...] = (1.0, 2.0, 3.0)  # m/s
+    # What the expert may see: obstacles whose footprint lies within this horizontal radius of
+    # the UAV now. The default is the student's sensing radius r_s, so that its choices can be
+    # learnt from the observation; math.inf is the omniscient setting.
+    visible_radius: float = 5.0
+    margin: float = 0.1  # m beyond the collision radius at every rollout point (check spacing)
+    # m per s of prediction added for moving obstacles: constant-velocity prediction drifts
+    # (speeds are redrawn every few seconds, movers turn at their targets).
+    margin_growth: float = 0.3
+    influence: float = 0.6  # m: the clearance barrier acts this far beyond the required margin
+    barrier_weight: float = 1.0
+    smooth_weight: float = 0.3  # per (m/s / v_max) of change from the previous choice
+    # Ring waypoints: extra metres per metre off the ring's axis, so that the approach lines up
+    # with the aperture instead of cutting in at an angle.
+    axis_weight: float = 1.0
+    # The route around static clutter (expert/route.py): grid cell, how far from a static
+    # footprint a cell counts as blocked (collision radius + a margin), and its crossing cost.
+    route_cell: float = 0.4
+    route_inflation: float = 0.5
+    route_blocked_cost: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.check_s <= self.commit_s <= self.horizon_s:
+            raise ValueError(f"ExpertConfig: need 0 < check_s <= commit_s <= horizon_s in {self}")
+        if not self.speeds or min(self.speeds) <= 0.0 or not self.headings_deg:
+            raise ValueError(f"ExpertConfig: need positive speeds and some headings in {self}")
+        if self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0:
+            raise ValueError(f"ExpertConfig: invalid {self}")
+
+    @property
+    def omniscient(self) -> bool:
+        return math.isinf(self.visible_radius)

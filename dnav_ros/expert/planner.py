@@ -1,0 +1,138 @@
+"""The privileged expert: a sampling planner that reads the simulator's ground truth.
+
+It sees what no onboard policy can -- obstacle geometry, the movers' true velocities, the bars'
+rates, the balls, the vehicle's true state and lag -- so it is a teacher for imitation (DAgger)
+and an upper reference in the tables, not a deployable method. What it may see is bounded by
+:attr:`ExpertConfig.visible_radius` (the student's sensing radius by default). The planning
+itself is :mod:`dnav_ros.expert.kernels`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dnav_ros.expert import kernels, route
+from dnav_ros.expert.config import ExpertConfig
+from dnav_ros.perception import rotate_z
+from dnav_ros.perception.observation import Observation
+from dnav_ros.sim.env import NavEnv
+
+
+class Expert:
+    """Plans for every env of a :class:`~dnav_ros.sim.env.NavEnv` from its true state.
+
+    Keeps each env's previous choice (a candidate, and the smoothness term's reference); a
+    new episode (the env's step counter at 0) starts without one.
+    """
+
+    def __init__(self, cfg: ExpertConfig | None = None) -> None:
+        self.cfg = cfg = cfg or ExpertConfig()
+        headings = sorted({math.radians(s * h) for h in cfg.headings_deg for s in (1, -1)})
+        # Full turn-around (+-180 deg) is one direction.
+        headings = [h for h in headings if h > -math.pi + 1e-9]
+        grid = np.array([(h, math.radians(c), s) for h in headings for c in cfg.climbs_deg
+                         for s in cfg.speeds]).T
+        self.grid_heading, self.grid_climb, self.grid_speed = (np.ascontiguousarray(g)
+                                                               for g in grid)
+        self.speeds = np.asarray(cfg.speeds, np.float64)
+        self.previous: np.ndarray | None = None
+        self.fields: np.ndarray | None = None  # [B, targets, ny, nx] cost-to-go, per episode
+        self.free: np.ndarray | None = None  # whether each env's last plan had a free candidate
+
+    @property
+    def n_candidates(self) -> int:
+        """Candidates per env and tick: the grid, straight at the target per speed, hover and
+        the previous choice."""
+        return len(self.grid_heading) + len(self.speeds) + 2
+
+    def plan(self, env: NavEnv) -> np.ndarray:
+        """World (ENU) velocity commands [B,3] for the env's current state; ``free`` tells
+        where a collision-free candidate existed."""
+        b = env.batch_size
+        if self.previous is None or len(self.previous) != b:
+            self.previous = np.full((b, 3), np.nan)
+            self.fields = None
+        new = env.steps == 0
+        self.previous[new] = np.nan
+        self._route(env, np.ones(b, bool) if self.fields is None else new)
+        command, _, worst = self._run(env, np.full((b, 3), np.nan))
+        self.previous = command.copy()
+        self.free = worst <= 0.0
+        return command
+
+    def score(self, env: NavEnv, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The plan's own cost and worst clearance violation [B] of given world commands
+        [B,3] (a violation > 0: the command's rollout collides), against the previous
+        choices of the last :meth:`plan`, which it leaves as they are."""
+        if self.previous is None or len(self.previous) != env.batch_size:
+            raise RuntimeError("Expert.score needs a plan of the same env first")
+        _, cost, worst = self._run(env, np.ascontiguousarray(commands, np.float64))
+        return cost, worst
+
+    def _run(self, env: NavEnv, forced: np.ndarray) -> tuple[np.ndarray, ...]:
+        b = env.batch_size
+        world, vehicle, sim = env.world, env.vehicle, env.cfg
+        active = env.active.cpu().numpy()
+        axes = np.zeros((b, 3))
+        if sim.way_goal and sim.world.n_rings:
+            at_ring = active < env.n_targets.cpu().numpy() - 1
+            axes[at_ring] = world.ring_normal[np.flatnonzero(at_ring), active[at_ring]]
+        c = self.cfg
+        substeps = max(1, round(c.check_s / sim.dt))  # rollout checks on control ticks
+        check_s = substeps * sim.dt
+        checks, commit = (max(1, round(x / check_s)) for x in (c.horizon_s, c.commit_s))
+        arrive = min(sim.success_radius, env.pcfg.waypoint_threshold)
+        command, cost, worst = np.zeros((b, 3)), np.empty(b), np.empty(b)
+        kernels.plan((
+            _f64(vehicle.position), _f64(vehicle.velocity), _f64(vehicle.tau), _f64(env.target),
+            axes, active, self.fields, c.route_cell, world.ceiling, self.previous, world.boxes,
+            world.cylinders, world.spheres, world.capsules, world.lin_boxes.start,
+            world.lin_cyl.start, world.rot_boxes.start, world.mover_target, world.mover_speed,
+            world.rot_rate, world.ball_velocity, np.asarray(sim.world.size, np.float64),
+            self.speeds, self.grid_heading, self.grid_climb, self.grid_speed, sim.dt, substeps,
+            checks, commit, check_s, sim.vehicle.max_speed, sim.vehicle.max_accel,
+            c.visible_radius, sim.collision_radius + c.margin, c.margin_growth, c.influence,
+            arrive, c.barrier_weight, c.smooth_weight, c.axis_weight, forced, command, cost,
+            worst,
+        ))
+        return command, cost, worst
+
+    def _route(self, env: NavEnv, envs: np.ndarray) -> None:
+        """Cost-to-go fields toward every target of the envs in bool mask ``envs``."""
+        c, world = self.cfg, env.world
+        size = env.cfg.world.size
+        nx, ny = (max(2, math.ceil(extent / c.route_cell)) for extent in size[:2])
+        targets = env.targets.cpu().numpy().astype(np.float64)
+        if self.fields is None:
+            self.fields = np.zeros((env.batch_size, targets.shape[1], ny, nx), np.float32)
+        out = np.empty((ny, nx))
+        for b in np.flatnonzero(envs):
+            for j in range(targets.shape[1]):
+                route.cost_to_go(world.boxes[b], world.n_static_boxes, world.cylinders[b],
+                                 world.n_static_cyl, targets[b, j, 0], targets[b, j, 1],
+                                 c.route_cell, nx, ny, c.route_inflation, c.route_blocked_cost,
+                                 out)
+                self.fields[b, j] = out
+
+    def act(self, env: NavEnv) -> Tensor:
+        """The plan as the policy's normalised action [B,3] (goal-aligned frame of the env's
+        latest observation, as :func:`~dnav_ros.perception.action_to_velocity` reads it)."""
+        command = torch.as_tensor(self.plan(env), dtype=torch.float32, device=env.device)
+        return rotate_z(command, -env.psi0) / env.pcfg.max_speed
+
+    def controller(self, env: NavEnv):
+        """An evaluation controller (observation -> action) bound to ``env``."""
+
+        def act(obs: Observation) -> Tensor:
+            del obs  # privileged: the env's true state, not the observation
+            return self.act(env)
+
+        return act
+
+
+def _f64(t: Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy())

@@ -1,0 +1,244 @@
+"""``dnav train --stage imitate``: DAgger from the privileged expert into the D-Nav network.
+
+The student is the unchanged network on exactly the observation the navigator computes (the
+simulator's perception: LiDAR noise, odometry-estimated v and a). Each episode is flown by the
+expert with probability beta (decaying linearly from 1 to 0 over ``dagger_beta_labels``
+labels), else by the student's mean action; every visited state is labelled with the expert's
+action and stored in a bounded ring buffer (float16 observations: depths and point
+coordinates of at most a few metres keep ~3 significant digits, far below the LiDAR's noise),
+and the actor mean is fitted to the labels by MSE, ``dagger_updates_per_label`` sampled
+labels per collected one. The critic is left alone here: the PPO stage that follows warms it
+up with the actor frozen.
+
+A short torch loop rather than the ``imitation`` package: its DAgger is built around gymnasium
+environments and Stable-Baselines3 policies, while the expert here must read the batched
+simulator's state in place and label all envs in one compiled call.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dnav_ros.config import to_dict
+from dnav_ros.expert import Expert
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.perception.observation import Observation, observation_shapes
+from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.export import load_checkpoint, save_checkpoint
+from dnav_ros.policy.network import DNavNetwork
+from dnav_ros.sim.env import NavEnv
+from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.trainer import (
+    CHECKPOINT,
+    PROGRESS,
+    interruptible,
+    set_threads,
+    training_scenario,
+)
+
+OPTIMIZER = "dagger_optimizer.pt"  # optimizer state and counters for --resume
+INPUTS = ("depth", "points", "point_mask", "state")  # what the network reads
+
+
+class LabelBuffer:
+    """The aggregated data set: a ring of (observation, expert action) pairs, oldest replaced.
+
+    Depth and points in float16, the sample mask as bool, the state in float32 (its entries
+    span 1e-2 .. 1e2). About 2.4 kB a label at the paper's perception sizes.
+    """
+
+    def __init__(self, pcfg: PerceptionConfig, capacity: int) -> None:
+        shapes = observation_shapes(pcfg)
+        dtypes = {"depth": torch.float16, "points": torch.float16, "point_mask": torch.bool,
+                  "state": torch.float32}
+        self.data = {name: torch.zeros(capacity, *getattr(shapes, name), dtype=dtypes[name])
+                     for name in INPUTS}
+        self.labels = torch.zeros(capacity, 3)
+        self.capacity = capacity
+        self.size = 0
+        self.next = 0
+
+    @property
+    def nbytes(self) -> int:
+        tensors = [*self.data.values(), self.labels]
+        return sum(t.element_size() * t.nelement() for t in tensors)
+
+    def add(self, obs: Observation, labels: Tensor) -> None:
+        n = len(labels)
+        index = (self.next + torch.arange(n)) % self.capacity
+        for name in INPUTS:
+            self.data[name][index] = getattr(obs, name).to(self.data[name].dtype)
+        self.labels[index] = labels.float()
+        self.next = int((self.next + n) % self.capacity)
+        self.size = min(self.capacity, self.size + n)
+
+    def sample(self, n: int, generator: torch.Generator) -> tuple[list[Tensor], Tensor]:
+        """``n`` labels drawn uniformly (with replacement): network inputs (float32) and
+        the expert's actions."""
+        index = torch.randint(self.size, (n,), generator=generator)
+        inputs = [self.data[name][index] for name in INPUTS]
+        inputs = [x if x.dtype == torch.bool else x.float() for x in inputs]
+        return inputs, self.labels[index]
+
+
+def beta(tcfg: TrainConfig, labels: int) -> float:
+    """Probability that a new episode is flown by the expert: 1 -> 0 over the first
+    ``dagger_beta_labels`` labels."""
+    if tcfg.dagger_beta_labels <= 0:
+        return 0.0
+    return max(0.0, 1.0 - labels / tcfg.dagger_beta_labels)
+
+
+class Outcomes:
+    """Rolling success / collision rates of the episodes each pilot flew."""
+
+    def __init__(self, window: int = 200) -> None:
+        self.rates = {pilot: {"success": deque(maxlen=window), "collision": deque(maxlen=window)}
+                      for pilot in ("student", "expert")}
+        self.episodes = 0
+
+    def add(self, episodes: dict[str, Tensor], by_expert: Tensor) -> None:
+        for i, expert in enumerate(by_expert.tolist()):
+            pilot = self.rates["expert" if expert else "student"]
+            pilot["success"].append(float(episodes["success"][i]))
+            pilot["collision"].append(float(episodes["collision"][i]))
+        self.episodes += len(by_expert)
+
+    def summary(self) -> dict[str, float]:
+        out: dict[str, float] = {"episodes": self.episodes}
+        for pilot, rates in self.rates.items():
+            for key, values in rates.items():
+                out[f"{pilot}_{key}_rate"] = float(np.mean(values)) if values else float("nan")
+        return out
+
+
+def imitate(
+    tcfg: TrainConfig,
+    run: Path,
+    *,
+    init: str | Path | None = None,
+    resume: bool = False,
+) -> Path:
+    """DAgger into ``run/`` (CPU: the expert reads the simulator's state in this process);
+    returns the final dnav checkpoint path. ``init``: start the student from a checkpoint or an
+    exported model (``builtin:dnav_base``); ``resume``: continue ``run/`` (the network, its
+    optimizer and the counters; the label buffer starts empty again and refills)."""
+    run.mkdir(parents=True, exist_ok=True)
+    set_threads(tcfg.threads)
+    source = run / CHECKPOINT if resume else init
+    pcfg: PerceptionConfig | None = None
+    ncfg = NetworkConfig()
+    network: DNavNetwork | None = None
+    extra: dict = {}
+    if source is not None:
+        network, pcfg, ncfg, extra = load_checkpoint(source)
+    sim = training_scenario(tcfg)
+    pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
+    torch.manual_seed(tcfg.seed)
+    network = network or DNavNetwork(pcfg, ncfg)
+    optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
+    counters = {"step": 0, "labels": 0, "samples": 0}
+    if resume:
+        state = torch.load(run / OPTIMIZER, weights_only=True)
+        optimizer.load_state_dict(state["optimizer"])
+        counters.update(state["counters"])
+    env = NavEnv(sim, pcfg, tcfg.envs, tcfg.seed + counters["step"], device="cpu")
+    expert = Expert()
+    buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
+    gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
+    outcomes = Outcomes()
+    losses: deque[float] = deque(maxlen=200)
+    (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
+    init_label = str(init) if init is not None else extra.get("init")
+    print(f"[dnav train] stage imitate, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
+          f"{max(0, tcfg.timesteps - counters['step'])} steps, buffer {tcfg.dagger_buffer} "
+          f"labels ({buffer.nbytes / 2**30:.1f} GiB) -> {run}", flush=True)
+
+    def save() -> None:
+        save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
+            "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
+            "init": init_label, **outcomes.summary()})
+        torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, run / OPTIMIZER)
+
+    started = last_log = last_checkpoint = time.monotonic()
+    logged_labels = counters["labels"]
+    obs = env.reset()
+    by_expert = torch.rand(tcfg.envs, generator=gen) < beta(tcfg, counters["labels"])
+    with interruptible():
+        try:
+            while counters["step"] < tcfg.timesteps:
+                label = expert.act(env)
+                with torch.no_grad():
+                    student = network(obs.depth, obs.points, obs.point_mask, obs.state)[0]
+                buffer.add(obs, label)
+                result = env.step(torch.where(by_expert[:, None], label, student))
+                obs = result.obs
+                counters["step"] += 1
+                counters["labels"] += tcfg.envs
+                if result.episodes:
+                    ended = result.episodes["env"]
+                    outcomes.add(result.episodes, by_expert[ended])
+                    by_expert[ended] = (torch.rand(len(ended), generator=gen)
+                                        < beta(tcfg, counters["labels"]))
+                if counters["step"] % tcfg.rollouts == 0:
+                    _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
+                now = time.monotonic()
+                if now - last_log >= tcfg.log_seconds or counters["step"] >= tcfg.timesteps:
+                    line = {
+                        "step": counters["step"], "env_steps": counters["labels"],
+                        "env_steps_per_s": round((counters["labels"] - logged_labels)
+                                                 / max(now - last_log, 1e-9), 1),
+                        "elapsed_s": round(now - started, 1),
+                        "beta": round(beta(tcfg, counters["labels"]), 4),
+                        "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
+                        "buffer": buffer.size, **outcomes.summary(),
+                    }
+                    with open(run / PROGRESS, "a") as fh:
+                        fh.write(json.dumps(line) + "\n")
+                    print(f"[dnav train] step {line['step']:>7}  labels {line['env_steps']:>9}  "
+                          f"{line['env_steps_per_s']:>6.0f}/s  beta {line['beta']:.2f}  "
+                          f"mse {line['imitation_mse']:.4f}  student SR "
+                          f"{line['student_success_rate']:.2f} CR "
+                          f"{line['student_collision_rate']:.2f}  expert SR "
+                          f"{line['expert_success_rate']:.2f}", flush=True)
+                    last_log, logged_labels = now, counters["labels"]
+                if now - last_checkpoint >= 60 * tcfg.checkpoint_minutes:
+                    save()
+                    last_checkpoint = now
+        except KeyboardInterrupt as stop:
+            print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
+        finally:
+            save()
+    return run / CHECKPOINT
+
+
+def _fit(
+    tcfg: TrainConfig,
+    network: DNavNetwork,
+    optimizer: torch.optim.Optimizer,
+    buffer: LabelBuffer,
+    gen: torch.Generator,
+    counters: dict[str, int],
+    losses: deque[float],
+) -> None:
+    """Minibatch steps on the actor mean until ``dagger_updates_per_label`` samples have
+    been trained per collected label."""
+    batch = tcfg.dagger_batch
+    while (counters["samples"] + batch <= tcfg.dagger_updates_per_label * counters["labels"]
+           and buffer.size >= batch):
+        inputs, labels = buffer.sample(batch, gen)
+        mean = network(*inputs)[0]
+        loss = torch.nn.functional.mse_loss(mean, labels)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(network.parameters(), tcfg.grad_norm_clip)
+        optimizer.step()
+        losses.append(loss.item())
+        counters["samples"] += batch

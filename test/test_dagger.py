@@ -1,0 +1,82 @@
+"""DAgger (``dnav train --stage imitate``): labels, beta mixing, the bounded buffer, a smoke run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.expert import Expert
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.policy.export import load_checkpoint, load_policy
+from dnav_ros.sim.config import load_scenario
+from dnav_ros.sim.env import NavEnv
+from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.dagger import LabelBuffer, beta
+
+
+def test_buffer_keeps_the_expert_labels_and_stays_bounded() -> None:
+    pcfg = PerceptionConfig()
+    env = NavEnv(load_scenario("medium_dynamic"), pcfg, batch_size=4, seed=3, device="cpu")
+    obs = env.reset()
+    expert = Expert()
+    buffer = LabelBuffer(pcfg, capacity=10)
+    labels = []
+    for _ in range(4):  # 16 labels into a ring of 10
+        label = expert.act(env)
+        buffer.add(obs, label)
+        labels.append(label)
+        stored, obs = obs, env.step(label).obs
+    assert buffer.size == 10 and buffer.next == 6
+    # The ring holds the newest 10, in place: labels 6..15 at slots 6..9, 0..5.
+    newest = torch.cat(labels)[6:]
+    np.testing.assert_array_equal(buffer.labels[6:].numpy(), newest[:4].numpy())
+    np.testing.assert_array_equal(buffer.labels[:6].numpy(), newest[4:].numpy())
+    # The last batch (slots 2..5) in float16 agrees with the float32 original to its precision.
+    np.testing.assert_allclose(buffer.data["depth"][2:6].float().numpy(),
+                               stored.depth.numpy(), rtol=1e-3, atol=5e-3)
+    np.testing.assert_array_equal(buffer.data["point_mask"][2:6].numpy(),
+                                  stored.point_mask.numpy())
+    inputs, sampled = buffer.sample(32, torch.Generator().manual_seed(0))
+    assert sampled.shape == (32, 3) and inputs[0].dtype == torch.float32
+    assert inputs[2].dtype == torch.bool
+    # Every sampled label is one of the stored ones.
+    stored = {tuple(x) for x in buffer.labels.tolist()}
+    assert all(tuple(x) in stored for x in sampled.tolist())
+    assert buffer.nbytes < 10 * 3000
+
+
+def test_beta_decays_from_one_to_zero() -> None:
+    tcfg = TrainConfig(stage="imitate", dagger_beta_labels=1000)
+    assert beta(tcfg, 0) == 1.0
+    assert beta(tcfg, 250) == pytest.approx(0.75)
+    assert beta(tcfg, 1000) == 0.0 and beta(tcfg, 5000) == 0.0
+    assert beta(TrainConfig(stage="imitate", dagger_beta_labels=0), 0) == 0.0
+
+
+def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
+    run = tmp_path / "run"
+    common = [sys.executable, "-m", "dnav_ros.cli", "train", "--stage", "imitate", "--run",
+              str(run), "--envs", "4", "--rollouts", "4", "--dagger-buffer", "500",
+              "--dagger-batch", "16", "--dagger-beta-labels", "40", "--log-seconds", "0",
+              "--threads", "1"]
+    out = subprocess.run([*common, "--timesteps", "24", "--export", str(tmp_path / "s.pt")],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
+    assert lines[-1]["env_steps"] == 96 and np.isfinite(lines[-1]["imitation_mse"])
+    assert lines[0]["beta"] > lines[-1]["beta"] == 0.0
+    network, _, _, extra = load_checkpoint(run / "checkpoint.pt")
+    assert extra["step"] == 24 and extra["labels"] == 96
+    policy = load_policy(tmp_path / "s.pt")
+    obs = NavEnv(load_scenario("empty"), policy.perception, 2, 0, "cpu").reset()
+    assert torch.isfinite(policy.act(obs)).all()
+    out = subprocess.run([*common, "--timesteps", "32", "--resume"], capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert load_checkpoint(run / "checkpoint.pt")[3]["step"] == 32
+    del network

@@ -1,0 +1,193 @@
+"""The privileged expert: rollouts and scoring on hand-built cases, its choice rule, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dnav_ros.eval.evaluate import evaluate
+from dnav_ros.expert import Expert, ExpertConfig
+from dnav_ros.expert.route import cost_to_go, field_at
+from dnav_ros.sim.config import SimConfig, WorldConfig, load_scenario
+from dnav_ros.sim.env import NavEnv
+
+FAR = -50.0  # rows parked here are out of every test's reach
+
+
+def hand_built(n_static: int = 2, n_linear: int = 0, **world: object) -> NavEnv:
+    """One env whose obstacles the test writes itself (every row parked far away first)."""
+    cfg = SimConfig(name="hand", world=WorldConfig(n_static=n_static, n_linear=n_linear,
+                                                   **world))
+    env = NavEnv(cfg, batch_size=1, seed=0, device="cpu")
+    env.reset()
+    w = env.world
+    for rows in (w.boxes, w.cylinders):
+        rows[..., 0:2] = FAR
+    w.mover_target[...] = FAR
+    w.mover_speed[...] = 0.0
+    w.mover_timer[...] = 1e9  # no speed redraws
+    return env
+
+
+def place(env: NavEnv, position: tuple[float, float, float],
+          goal: tuple[float, float, float]) -> None:
+    """Hover at ``position`` with ``goal`` the final (and active) target."""
+    v = env.vehicle
+    v.position[0] = torch.tensor(position)
+    v.odom_position[0] = v.position[0]
+    v.velocity.zero_()
+    env.world.goal[0] = goal
+    env.targets[0, -1] = torch.tensor(goal)
+    env.active.zero_()
+
+
+def fly(env: NavEnv, expert: Expert, seconds: float) -> dict[str, bool]:
+    """Closed loop with the expert; the first episode's end (or none)."""
+    for _ in range(round(seconds / env.cfg.dt)):
+        result = env.step(expert.act(env))
+        if result.episodes:
+            return {k: bool(result.episodes[k][0]) for k in ("success", "collision", "crossed")}
+    return {}
+
+
+def wall_env() -> NavEnv:
+    """A 12 m wide, 6 m tall wall across the goal line, its face 1.2 m ahead of the UAV."""
+    env = hand_built()
+    env.world.boxes[0, 0] = (8.0, 20.0, 3.0, 0.3, 6.0, 3.0, 1.0, 0.0)
+    place(env, (6.5, 20.0, 1.5), (35.0, 20.0, 1.5))
+    return env
+
+
+def test_wall_ahead_brakes_or_turns_and_straight_on_is_scored_colliding() -> None:
+    env = wall_env()
+    expert = Expert()
+    command = expert.plan(env)[0]
+    assert expert.free[0]
+    assert command[0] < 1.0  # not flying on toward the wall (3 m/s would hit it in < 1 s)
+    straight = np.array([[3.0, 0.0, 0.0]])
+    _, worst = expert.score(env, straight)
+    assert worst[0] > 0.0  # the rollout reaches the wall: colliding
+    _, worst = expert.score(env, command[None])
+    assert worst[0] <= 0.0
+    assert fly(env, expert, 4.0).get("collision") is not True
+
+
+def test_crossing_mover_is_predicted_and_avoided() -> None:
+    env = hand_built(n_static=0, n_linear=2)
+    w = env.world
+    cyl = w.lin_cyl.start
+    w.cylinders[0, cyl] = (9.5, 22.5, 0.0, 4.5, 0.5)
+    mover = w.mover_speed.shape[1] - 1  # the cylinder mover (boxes first)
+    w.mover_target[0, mover] = (9.5, -20.0)
+    place(env, (5.0, 20.0, 1.5), (35.0, 20.0, 1.5))
+    expert = Expert()
+    expert.plan(env)
+    # Straight on at 3 m/s passes 2 m beside the cylinder standing still; crossing the line
+    # at 1.5 m/s it arrives there with the UAV (~1.7 s): only the prediction tells.
+    straight = np.array([[3.0, 0.0, 0.0]])
+    assert expert.score(env, straight)[1][0] <= 0.0
+    w.mover_speed[0, mover] = 1.5
+    assert expert.score(env, straight)[1][0] > 0.0
+    outcome = fly(env, expert, 5.0)
+    assert outcome.get("collision") is not True
+    assert env.vehicle.position[0, 0] > 12.0  # got past it
+
+
+def test_head_on_mover_is_avoided() -> None:
+    env = hand_built(n_static=0, n_linear=2)
+    w = env.world
+    w.cylinders[0, w.lin_cyl.start] = (10.0, 20.0, 0.0, 4.5, 0.6)
+    mover = w.mover_speed.shape[1] - 1
+    w.mover_target[0, mover] = (-20.0, 20.0)
+    w.mover_speed[0, mover] = 2.0
+    place(env, (5.0, 20.0, 1.5), (35.0, 20.0, 1.5))
+    expert = Expert()
+    command = expert.plan(env)[0]
+    assert expert.free[0]
+    # Closing at 5 m/s, 3.9 m apart: it must leave the line (or back off), not fly on.
+    assert abs(command[1]) > 0.5 or command[0] < 0.0
+    outcome = fly(env, expert, 6.0)
+    assert outcome.get("collision") is not True
+    assert env.vehicle.position[0, 0] > 12.0 or outcome.get("success")
+
+
+def test_ring_is_crossed_from_an_offset_approach() -> None:
+    ring = load_scenario("ring_crossing")
+    cfg = dataclasses.replace(ring, world=dataclasses.replace(ring.world, n_static=0,
+                                                              n_linear=0))
+    env = NavEnv(cfg, batch_size=1, seed=4, device="cpu")
+    env.reset()
+    centre, normal = env.world.ring_centre[0, 0], env.world.ring_normal[0, 0]
+    lateral = np.array([-normal[1], normal[0], 0.0])
+    start = centre - 4.0 * normal + 1.0 * lateral
+    v = env.vehicle
+    v.position[0] = torch.tensor(start, dtype=torch.float32)
+    v.odom_position[0] = v.position[0]
+    outcome = fly(env, Expert(), 20.0)
+    assert env.ring_stage[0, 0] == 2 or outcome.get("crossed")
+    assert outcome.get("collision") is not True
+
+
+def test_never_picks_a_colliding_candidate_when_a_free_one_exists() -> None:
+    env = NavEnv(load_scenario("complex_dynamic"), batch_size=24, seed=11, device="cpu")
+    env.reset()
+    expert = Expert()
+    hover = np.zeros((24, 3))
+    for _ in range(30):
+        command = expert.plan(env)
+        free = expert.free.copy()
+        _, worst = expert.score(env, command)
+        assert (worst[free] <= 0.0).all()
+        _, hover_worst = expert.score(env, hover)
+        assert free[hover_worst <= 0.0].all()  # hover is a candidate: free if it is
+        env.step(torch.as_tensor(expert.act(env)))
+
+
+def test_bad_input_gives_a_valid_command() -> None:
+    env = NavEnv(load_scenario("empty"), batch_size=3, seed=2, device="cpu")
+    env.reset()
+    env.targets[1, -1] = env.vehicle.position[1]  # target at the UAV's position
+    env.vehicle.position[2, 0] = float("nan")
+    expert = Expert()
+    command = expert.plan(env)
+    assert np.isfinite(command).all()
+    assert expert.free[:2].all()  # no obstacles: a free candidate always exists
+    np.testing.assert_array_equal(command[2], 0.0)  # NaN state: hover
+    assert np.linalg.norm(command[0]) > 2.0  # open space: full speed toward the goal
+    action = expert.act(env)
+    assert torch.isfinite(action).all() and action.abs().max() <= 1.0 + 1e-6
+
+
+def test_route_goes_around_a_wall() -> None:
+    boxes = np.array([[10.0, 10.0, 1.0, 0.2, 4.0, 1.0, 1.0, 0.0]])  # wall x=10, y 6..14
+    cylinders = np.zeros((0, 5))
+    field = np.empty((50, 50))
+    cost_to_go(boxes, 1, cylinders, 0, 15.0, 10.0, 0.4, 50, 50, 0.5, 10.0, field)
+    # In open space the field is the distance (8-connected grid: within 8 %).
+    assert field_at(field, 0.4, 15.0, 14.0) == pytest.approx(4.0, rel=0.08)
+    # Behind the wall it is the way around: up to a wall end (+0.5 m inflation) and back.
+    around = 2 * math.hypot(5.0, 4.5)
+    assert field_at(field, 0.4, 5.0, 10.0) == pytest.approx(around, rel=0.08)
+
+
+def test_expert_is_a_privileged_evaluation_baseline() -> None:
+    sim = load_scenario("dense_static")
+    result = evaluate(Expert(), sim, episodes=4, seed=0)
+    assert result["success"] >= 0.75 and result["mean_speed"] > 1.5
+
+
+def test_visible_radius_limits_what_the_expert_sees() -> None:
+    env = hand_built()
+    env.world.cylinders[0, 0] = (10.0, 20.0, 0.0, 4.5, 0.5)  # footprint 3 m away
+    place(env, (6.5, 20.0, 1.5), (35.0, 20.0, 1.5))
+    straight = np.array([[3.0, 0.0, 0.0]])
+    for radius, collides in ((5.0, True), (2.0, False)):
+        expert = Expert(ExpertConfig(visible_radius=radius))
+        expert.plan(env)
+        assert (expert.score(env, straight)[1][0] > 0.0) == collides
+    with pytest.raises(ValueError):
+        ExpertConfig(commit_s=3.0, horizon_s=2.0)
