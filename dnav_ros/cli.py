@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 def build_parser() -> argparse.ArgumentParser:
     from dnav_ros.eval import cli as eval_cli
+    from dnav_ros.expert import cli as expert_cli
     from dnav_ros.nodes import cli as nodes_cli
     from dnav_ros.policy import cli as policy_cli
     from dnav_ros.sim import cli as sim_cli
@@ -24,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     nodes_cli.register(sub, bench_sub)
     train_cli.register(sub, bench_sub)
     sim_cli.register(sub, bench_sub)
+    expert_cli.register(sub, bench_sub)
     return parser
 
 

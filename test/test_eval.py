@@ -5,7 +5,7 @@ import json
 import torch
 
 from dnav_ros.eval.baselines import PotentialField
-from dnav_ros.eval.benchmark import NOT_TRAINED, Row, run_row, write_markdown
+from dnav_ros.eval.benchmark import NOT_TRAINED, NOTES, Row, run_row, write_markdown
 from dnav_ros.eval.evaluate import evaluate, scenario_for_eval
 from dnav_ros.perception import PerceptionConfig
 from dnav_ros.train.config import EVAL_SEED_BASE, TrainConfig
@@ -45,6 +45,12 @@ def test_untrained_rows_are_reported_not_filled(tmp_path):
     text = out.read_text()
     assert f"*{NOT_TRAINED}*" in text and "Top-6" in text
     json.dumps(result)
+    # Hand-written notes after the marker survive a rewrite; the tables are regenerated.
+    out.write_text(text.replace("Top-6", "Top-six") + "\nHow these were produced: by hand.\n")
+    write_markdown([result], out)
+    again = out.read_text()
+    assert again.endswith("\nHow these were produced: by hand.\n")
+    assert "Top-six" not in again and again.count(NOTES) == 1
 
 
 def test_shipped_base_model_reaches_the_goal_in_an_easy_preset(roofed_empty):

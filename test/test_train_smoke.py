@@ -209,3 +209,28 @@ def test_boolean_train_flags_parse():
     assert cli.train_config(args).success_hold is False
     args = parser.parse_args(["train", "--run", "r"])
     assert cli.train_config(args).success_hold is True
+
+
+def test_critic_warmup_moves_only_the_critic_then_everything(tmp_path):
+    """A warm start from DAgger: the first updates train the critic head on frozen features,
+    the actor untouched and the learning rate held; after the warm-up all of it learns."""
+    init = tmp_path / "init.pt"
+    agent, _, _, pcfg, ncfg = build(TrainConfig(scenario="empty", envs=4), tmp_path / "build")
+    from dnav_ros.policy.export import save_checkpoint
+
+    network = agent.policy.network
+    save_checkpoint(init, network, pcfg, ncfg)
+    start = {k: v.clone() for k, v in network.state_dict().items()}
+    tcfg = TrainConfig(scenario="empty", envs=4, timesteps=32, rollouts=16, mini_batches=4,
+                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3)
+    warm, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run", init=init))
+    assert extra["init"] == str(init)
+    moved = {k for k, v in warm.state_dict().items() if not torch.equal(v, start[k])}
+    assert moved and all(k.startswith("critic.") for k in moved)
+    lr = [json.loads(x)["lr"] for x in (tmp_path / "run" / PROGRESS).read_text().splitlines()]
+    assert lr[-1] == pytest.approx(1e-3)
+    tcfg = TrainConfig(scenario="empty", envs=4, timesteps=64, rollouts=16, mini_batches=4,
+                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3)
+    after, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run", resume=True))
+    assert extra["init"] == str(init)  # kept through the resume
+    assert not torch.equal(after.actor.weight, start["actor.weight"])

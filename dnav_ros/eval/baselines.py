@@ -5,6 +5,10 @@ spherical depth grid (the same point cloud, min-pooled per cell): the goal attra
 occupied cell within the influence radius repels horizontally with the classic
 (1/d - 1/d0)/d^2 law. It needs no training, so its budget equals D-Nav's trivially.
 
+``expert`` / ``expert_omniscient``: the privileged planner of :mod:`dnav_ros.expert` (DAgger's
+teacher), which reads the simulator's ground truth -- within the student's sensing radius, or
+all of it. An upper reference in the tables, not a deployable method.
+
 Learned baselines (global-only / FHD-style, single-frame) are D-Nav network ablations
 (``NetworkConfig(use_local=False)``, ``PerceptionConfig(history=1)``): they are trained with
 ``dnav train`` like the main policy and evaluated as models.
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from dnav_ros.expert import Expert, ExpertConfig
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation
 
@@ -62,10 +67,14 @@ class PotentialField:
         return direction * speed
 
 
-BASELINES = ("apf",)
+BASELINES = ("apf", "expert", "expert_omniscient")
 
 
-def make_baseline(name: str, pcfg: PerceptionConfig) -> PotentialField:
-    if name != "apf":
-        raise ValueError(f"unknown baseline {name!r}; available: {BASELINES}")
-    return PotentialField(pcfg)
+def make_baseline(name: str, pcfg: PerceptionConfig) -> PotentialField | Expert:
+    if name == "apf":
+        return PotentialField(pcfg)
+    if name == "expert":
+        return Expert(ExpertConfig(visible_radius=pcfg.sensing_radius))
+    if name == "expert_omniscient":
+        return Expert(ExpertConfig(visible_radius=math.inf))
+    raise ValueError(f"unknown baseline {name!r}; available: {BASELINES}")

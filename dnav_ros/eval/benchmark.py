@@ -14,12 +14,22 @@ from collections.abc import Callable
 from pathlib import Path
 
 from dnav_ros.eval.baselines import make_baseline
-from dnav_ros.eval.evaluate import Controller, evaluate, model_controller, scenario_for_eval
+from dnav_ros.eval.evaluate import (
+    Controller,
+    Privileged,
+    evaluate,
+    model_controller,
+    scenario_for_eval,
+)
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.export import load_policy, resolve_model
 
 SCENARIOS = ("dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic")
 NOT_TRAINED = "not trained yet"
+NOTES = "<!-- hand-written notes below: dnav benchmark keeps them -->"
+# The privileged planner: sees the simulator's ground truth (within r_s, or all of it).
+EXPERT = "Expert (privileged, not deployable)"
+EXPERT_OMNISCIENT = "Expert, omniscient (privileged, not deployable)"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +49,8 @@ def protocol() -> list[Row]:
     for scenario in SCENARIOS:
         rows.append(Row("I", "D-Nav", scenario, model="builtin:dnav_base"))
         rows.append(Row("I", "APF (reactive, same cloud)", scenario, baseline="apf"))
+        rows.append(Row("I", EXPERT, scenario, baseline="expert"))
+        rows.append(Row("I", EXPERT_OMNISCIENT, scenario, baseline="expert_omniscient"))
         rows.append(Row("I", "Global-only temporal depth (FHD-style)", scenario,
                         model="builtin:dnav_global_only"))
         rows.append(Row("I", "Single frame (no history)", scenario,
@@ -48,6 +60,8 @@ def protocol() -> list[Row]:
         Row("II", "+ Way-goal", "ring_crossing", model="builtin:dnav_base", way_goal=True),
         Row("II", "+ R_cross", "ring_crossing", model="builtin:dnav_cross_only"),
         Row("II", "Full (mission stage)", "ring_crossing", model="builtin:dnav_mission"),
+        Row("II", EXPERT, "ring_crossing", baseline="expert"),
+        Row("II", EXPERT_OMNISCIENT, "ring_crossing", baseline="expert_omniscient"),
         Row("III", "Global only", "medium_dynamic", model="builtin:dnav_global_only"),
         Row("III", "Local only", "medium_dynamic", model="builtin:dnav_local_only"),
         Row("III", "Top-1", "medium_dynamic", model="builtin:dnav_top1"),
@@ -62,10 +76,11 @@ def protocol() -> list[Row]:
     return rows
 
 
-def controller_for(row: Row) -> tuple[Controller, PerceptionConfig] | None:
+def controller_for(row: Row) -> tuple[Controller | Privileged, PerceptionConfig] | None:
     """The row's controller, or None when its model has not been trained/shipped."""
     if row.baseline is not None:
-        # The APF reads only the current depth grid: one frame, one bin (3x less perception).
+        # The APF reads only the current depth grid, the expert no observation at all: one
+        # frame, one bin (3x less perception).
         pcfg = PerceptionConfig(history=1, top_k=1)
         return make_baseline(row.baseline, pcfg), pcfg
     assert row.model is not None
@@ -145,6 +160,10 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 f"| {r['label']} | {r['scenario']} | {runs} | " + " | ".join(cells) + " |"
             )
         lines.append("")
+    # What follows the marker is written by hand (how the rows were produced, what they show):
+    # kept as it is.
+    notes = path.read_text().partition(NOTES)[2] if path.exists() else ""
+    lines += [NOTES + notes] if notes else [NOTES, ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
 

@@ -32,7 +32,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e = sub.add_parser("eval", help="success/collision/timeout rates on held-out worlds")
     who = e.add_mutually_exclusive_group(required=True)
     who.add_argument("--model", help="model path or builtin:NAME (e.g. builtin:dnav_base)")
-    who.add_argument("--baseline", help="a baseline instead of a model: apf")
+    who.add_argument("--baseline", help="a baseline instead of a model: apf, expert "
+                     "(privileged: the simulator's ground truth within r_s), expert_omniscient")
     e.add_argument("--scenario", required=True, help="preset name or scenario YAML")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=0, help="evaluation seed (worlds never trained on)")

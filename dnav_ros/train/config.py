@@ -35,6 +35,11 @@ class TrainConfig:
     # have earned, gamma (1 + R_g) / (1 - gamma). Without it hovering beside the goal at +1 a
     # step out-earns arriving (README, Training). False: success is a plain terminal.
     success_hold: bool = True
+    # Vectorised steps at the start of a PPO run (counted from its first step, resumes too)
+    # during which only the critic head learns, the actor (and the trunk it shares) frozen: a
+    # policy distilled by DAgger arrives with an untrained critic, whose first advantages would
+    # otherwise wreck it. The learning rate is held at its value meanwhile.
+    critic_warmup_steps: int = 0
     # Chance that a training episode has a roof (at 3.0-4.5 m, WorldConfig.ceiling_height). The
     # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
     # low indoor halls must still work, so some episodes have one.

@@ -55,10 +55,39 @@ class DNavPPO(PPO):
     ) -> None:
         """``init``: what the run started from (recorded in every checkpoint)."""
         self.run, self.tcfg, self.pcfg, self.ncfg, self.env = run, tcfg, pcfg, ncfg, env
-        self.start_step, self.init = start_step, init
+        self.start_step, self.init_from = start_step, init
         self.started = self.last_log = self.last_checkpoint = time.monotonic()
         self.logged_step = 0
         self.done_steps = 0  # vectorised steps completed in this process
+
+    def update(self, *, timestep: int, timesteps: int) -> None:
+        """skrl's update; during the critic warm-up (TrainConfig.critic_warmup_steps) with
+        everything but the critic head frozen, the learning rate schedule held (the KL of a
+        frozen actor is zero, which would drive the KL-adaptive rate to its maximum) and no
+        value clipping: skrl clips the prediction to within value_clip of the rollout's value
+        re-normalised by the updated running scaler, so a critic that starts far from the
+        returns gets no gradient at all."""
+        if self.start_step + timestep >= self.tcfg.critic_warmup_steps:
+            super().update(timestep=timestep, timesteps=timesteps)
+            return
+        frozen = [p for name, p in self.policy.network.named_parameters()
+                  if not name.startswith("critic.") and p.requires_grad]
+        rates = [group["lr"] for group in self.optimizer.param_groups]
+        schedule = self.scheduler.state_dict() if self.scheduler else None
+        value_clip = self.cfg.value_clip
+        for p in frozen:
+            p.requires_grad_(False)
+        self.cfg.value_clip = 0.0
+        try:
+            super().update(timestep=timestep, timesteps=timesteps)
+        finally:
+            self.cfg.value_clip = value_clip
+            for p in frozen:
+                p.requires_grad_(True)
+            for group, lr in zip(self.optimizer.param_groups, rates, strict=True):
+                group["lr"] = lr
+            if self.scheduler:
+                self.scheduler.load_state_dict(schedule)
 
     def post_interaction(self, *, timestep: int, timesteps: int) -> None:
         super().post_interaction(timestep=timestep, timesteps=timesteps)
@@ -102,7 +131,7 @@ class DNavPPO(PPO):
             {
                 "step": self.start_step + self.done_steps,
                 "train": to_dict(self.tcfg),
-                "init": self.init,
+                "init": self.init_from,
                 **self.env.stats.summary(),
             },
         )
