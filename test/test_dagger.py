@@ -80,3 +80,15 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
     assert out.returncode == 0, out.stdout + out.stderr
     assert load_checkpoint(run / "checkpoint.pt")[3]["step"] == 32
     del network
+
+
+def test_bench_train_reports_both_learners_and_their_split():
+    from dnav_ros.train.bench import bench_train
+
+    report = bench_train(envs=4, rollouts=1, sim_workers=1, threads=1)
+    assert report["ppo_env_steps_per_s"] > 0 and report["dagger_env_steps_per_s"] > 0
+    assert {"simulator", "inference", "update"} <= set(report["ppo_split"])
+    assert {"simulator", "expert", "inference", "update"} <= set(report["dagger_split"])
+    # Fractions of the timed wall time: parts of one loop, so they cannot add up to more.
+    for split in (report["ppo_split"], report["dagger_split"]):
+        assert all(v >= 0 for v in split.values()) and sum(split.values()) <= 1.05

@@ -118,7 +118,8 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
 
 def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, label: str
                     ) -> Path:
-    """Top-down view: obstacles as flown at the end, trajectory, start and goal."""
+    """Top-down view: obstacles where they were at the end (the moving ones and thrown balls
+    in red), trajectory, start and goal."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -126,12 +127,20 @@ def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, l
     from matplotlib.patches import Circle, Polygon
 
     fig, ax = plt.subplots(figsize=(8, 8))
-    for cx, cy, _, hx, hy, _, c, s in data["boxes"]:
+    moving = "tab:red"
+    moving_boxes = set(data["moving_boxes"].tolist()) if "moving_boxes" in data else set()
+    moving_cyl = set(data["moving_cylinders"].tolist()) if "moving_cylinders" in data else set()
+    for i, (cx, cy, _, hx, hy, _, c, s) in enumerate(data["boxes"]):
         corners = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-        ax.add_patch(Polygon(corners @ np.array([[c, -s], [s, c]]).T + (cx, cy), color="0.4",
-                             lw=0))
-    for cx, cy, _, _, r in data["cylinders"]:
-        ax.add_patch(Circle((cx, cy), r, color="0.4", lw=0))
+        ax.add_patch(Polygon(corners @ np.array([[c, -s], [s, c]]).T + (cx, cy), lw=0,
+                             color=moving if i in moving_boxes else "0.4"))
+    for i, (cx, cy, _, _, r) in enumerate(data["cylinders"]):
+        ax.add_patch(Circle((cx, cy), r, color=moving if i in moving_cyl else "0.4", lw=0))
+    for cx, cy, cz, r in data["spheres"]:
+        if cz + r > 0.0:  # in flight (a waiting ball is parked below the floor)
+            ax.add_patch(Circle((cx, cy), r, color=moving, lw=0))
+    if moving_boxes or moving_cyl:
+        ax.plot([], [], "s", color=moving, label="moving (where at the end)")
     for row in data["capsules"]:
         ax.plot([row[0], row[3]], [row[1], row[4]], color="tab:orange", lw=1)
     traj = data["trajectory"]

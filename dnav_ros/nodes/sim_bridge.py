@@ -356,7 +356,11 @@ class SimBridgeNode(Node):
             np.savez(self.cfg.trajectory_out, trajectory=np.asarray(self.trajectory),
                      start=world[4], goal=world[5],
                      boxes=world[0], cylinders=world[1], spheres=world[2], capsules=world[3],
-                     size=np.asarray(env.cfg.world.size), record=json.dumps(record))
+                     size=np.asarray(env.cfg.world.size), record=json.dumps(record),
+                     # Rows of the moving obstacles (linear movers, rotating bars).
+                     moving_boxes=np.arange(env.world.lin_boxes.start, env.world.rot_boxes.stop),
+                     moving_cylinders=np.arange(env.world.lin_cyl.start,
+                                                env.world.cylinders.shape[1]))
         self.episode += 1
         if self.cfg.episodes and self.episode >= self.cfg.episodes:
             self.done = True

@@ -11,7 +11,13 @@ from dnav_ros.train.config import STAGES, TrainConfig
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
-    del bench_sub
+    b = bench_sub.add_parser("train", help="PPO and DAgger env-steps/s and their time split")
+    b.add_argument("--envs", type=int, default=256)
+    b.add_argument("--rollouts", type=int, default=2, help="timed rollouts of 32 steps each")
+    b.add_argument("--sim-workers", type=int, default=2, help="PPO's simulator processes")
+    b.add_argument("--threads", type=int, default=2, help="torch/numba threads")
+    b.add_argument("--json", action="store_true", help="print one JSON line")
+    b.set_defaults(func=_bench)
     p = sub.add_parser(
         "train",
         help="train the policy: DAgger from the expert (stage imitate), then PPO (base, mission)",
@@ -59,6 +65,15 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
         if given is not None:
             values[field.name] = given
     return from_dict(TrainConfig, values)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from dnav_ros.cli import print_report
+    from dnav_ros.train.bench import bench_train
+
+    print_report(bench_train(args.envs, args.rollouts, args.sim_workers, args.threads),
+                 args.json)
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ from dnav_ros.policy.export import load_checkpoint, save_checkpoint
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
     CHECKPOINT,
     PROGRESS,
@@ -148,6 +149,8 @@ def imitate(
     if resume:
         state = torch.load(run / OPTIMIZER, weights_only=True)
         optimizer.load_state_dict(state["optimizer"])
+        for group in optimizer.param_groups:  # a resume may lower it (--dagger-learning-rate)
+            group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
     env = NavEnv(sim, pcfg, tcfg.envs, tcfg.seed + counters["step"], device="cpu")
     expert = Expert()
@@ -155,6 +158,7 @@ def imitate(
     gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
     outcomes = Outcomes()
     losses: deque[float] = deque(maxlen=200)
+    split = Split()
     (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
     init_label = str(init) if init is not None else extra.get("init")
     print(f"[dnav train] stage imitate, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
@@ -174,11 +178,13 @@ def imitate(
     with interruptible():
         try:
             while counters["step"] < tcfg.timesteps:
-                label = expert.act(env)
-                with torch.no_grad():
+                with split("expert"):
+                    label = expert.act(env)
+                with split("inference"), torch.no_grad():
                     student = network(obs.depth, obs.points, obs.point_mask, obs.state)[0]
                 buffer.add(obs, label)
-                result = env.step(torch.where(by_expert[:, None], label, student))
+                with split("simulator"):
+                    result = env.step(torch.where(by_expert[:, None], label, student))
                 obs = result.obs
                 counters["step"] += 1
                 counters["labels"] += tcfg.envs
@@ -188,7 +194,8 @@ def imitate(
                     by_expert[ended] = (torch.rand(len(ended), generator=gen)
                                         < beta(tcfg, counters["labels"]))
                 if counters["step"] % tcfg.rollouts == 0:
-                    _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
+                    with split("update"):
+                        _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
                 now = time.monotonic()
                 if now - last_log >= tcfg.log_seconds or counters["step"] >= tcfg.timesteps:
                     line = {
@@ -198,7 +205,8 @@ def imitate(
                         "elapsed_s": round(now - started, 1),
                         "beta": round(beta(tcfg, counters["labels"]), 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
-                        "buffer": buffer.size, **outcomes.summary(),
+                        "buffer": buffer.size, "split_s": split.summary(),
+                        **outcomes.summary(),
                     }
                     with open(run / PROGRESS, "a") as fh:
                         fh.write(json.dumps(line) + "\n")

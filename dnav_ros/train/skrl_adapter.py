@@ -18,6 +18,7 @@ from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv, StepResult
 from dnav_ros.sim.parallel import ParallelNavEnv
 from dnav_ros.train.layout import ObservationLayout
+from dnav_ros.train.split import Split
 
 
 class EpisodeStats:
@@ -59,6 +60,7 @@ class SkrlNavEnv(Wrapper):
         self._observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,))
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (3,))
         self.stats = EpisodeStats()
+        self.split = Split()  # the learner's wall time: simulator here, inference and update
 
     @property
     def num_envs(self) -> int:
@@ -76,7 +78,8 @@ class SkrlNavEnv(Wrapper):
         return self.layout.pack(self._env.reset()), {}
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
-        result = self._env.step(actions)
+        with self.split("simulator"):
+            result = self._env.step(actions)
         info: dict[str, Any] = {}
         if result.episodes:
             self.stats.add(result.episodes)

@@ -60,7 +60,16 @@ class DNavPPO(PPO):
         self.logged_step = 0
         self.done_steps = 0  # vectorised steps completed in this process
 
+    def act(self, observations: torch.Tensor, states: torch.Tensor | None, *, timestep: int,
+            timesteps: int) -> tuple[torch.Tensor, dict]:
+        with self.env.split("inference"):
+            return super().act(observations, states, timestep=timestep, timesteps=timesteps)
+
     def update(self, *, timestep: int, timesteps: int) -> None:
+        with self.env.split("update"):
+            self._update(timestep, timesteps)
+
+    def _update(self, timestep: int, timesteps: int) -> None:
         """skrl's update; during the critic warm-up (TrainConfig.critic_warmup_steps) with
         everything but the critic head frozen, the learning rate schedule held (the KL of a
         frozen actor is zero, which would drive the KL-adaptive rate to its maximum) and no
@@ -107,6 +116,7 @@ class DNavPPO(PPO):
             "env_steps_per_s": round(rate, 1),
             "elapsed_s": round(now - self.started, 1),
             "lr": self.scheduler.get_last_lr()[0] if self.scheduler else self.tcfg.learning_rate,
+            "split_s": self.env.split.summary(),
             **self.env.stats.summary(),
         }
         with open(self.run / PROGRESS, "a") as fh:
