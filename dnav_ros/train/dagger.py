@@ -145,7 +145,9 @@ def imitate(
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
     optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
-    counters = {"step": 0, "labels": 0, "samples": 0}
+    # samples: trained so far; owed: samples still to train for the labels collected (each
+    # label adds dagger_updates_per_label), so a resume with another ratio applies it from then.
+    counters = {"step": 0, "labels": 0, "samples": 0, "owed": 0.0}
     if resume:
         state = torch.load(run / OPTIMIZER, weights_only=True)
         optimizer.load_state_dict(state["optimizer"])
@@ -188,6 +190,7 @@ def imitate(
                 obs = result.obs
                 counters["step"] += 1
                 counters["labels"] += tcfg.envs
+                counters["owed"] += tcfg.envs * tcfg.dagger_updates_per_label
                 if result.episodes:
                     ended = result.episodes["env"]
                     outcomes.add(result.episodes, by_expert[ended])
@@ -236,11 +239,10 @@ def _fit(
     counters: dict[str, int],
     losses: deque[float],
 ) -> None:
-    """Minibatch steps on the actor mean until ``dagger_updates_per_label`` samples have
-    been trained per collected label."""
+    """Minibatch steps on the actor mean for the samples owed (``dagger_updates_per_label``
+    per collected label)."""
     batch = tcfg.dagger_batch
-    while (counters["samples"] + batch <= tcfg.dagger_updates_per_label * counters["labels"]
-           and buffer.size >= batch):
+    while counters["owed"] >= batch and buffer.size >= batch:
         inputs, labels = buffer.sample(batch, gen)
         mean = network(*inputs)[0]
         loss = torch.nn.functional.mse_loss(mean, labels)
@@ -250,3 +252,4 @@ def _fit(
         optimizer.step()
         losses.append(loss.item())
         counters["samples"] += batch
+        counters["owed"] -= batch
