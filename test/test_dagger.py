@@ -70,7 +70,7 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
     lines = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
     assert lines[-1]["env_steps"] == 96 and np.isfinite(lines[-1]["imitation_mse"])
     assert lines[0]["beta"] > lines[-1]["beta"] == 0.0
-    network, _, _, extra = load_checkpoint(run / "checkpoint.pt")
+    _, _, _, extra = load_checkpoint(run / "checkpoint.pt")
     assert extra["step"] == 24 and extra["labels"] == 96
     policy = load_policy(tmp_path / "s.pt")
     obs = NavEnv(load_scenario("empty"), policy.perception, 2, 0, "cpu").reset()
@@ -79,13 +79,12 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
                          text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr
     assert load_checkpoint(run / "checkpoint.pt")[3]["step"] == 32
-    del network
 
 
 def test_bench_train_reports_both_learners_and_their_split():
     from dnav_ros.train.bench import bench_train
 
-    report = bench_train(envs=4, rollouts=1, sim_workers=1, threads=1)
+    report = bench_train(envs=16, rollouts=1, sim_workers=1, threads=1)  # 512 labels: a fit
     assert report["ppo_env_steps_per_s"] > 0 and report["dagger_env_steps_per_s"] > 0
     assert {"simulator", "inference", "update"} <= set(report["ppo_split"])
     assert {"simulator", "expert", "inference", "update"} <= set(report["dagger_split"])

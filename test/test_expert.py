@@ -132,19 +132,38 @@ def test_ring_is_crossed_from_an_offset_approach() -> None:
     assert outcome.get("collision") is not True
 
 
+def candidate_commands(expert: Expert, env: NavEnv, picks: np.ndarray) -> np.ndarray:
+    """World commands [B,3] of the grid candidates ``picks`` [B] (headings relative to the
+    direction to each env's target, as the planner builds them)."""
+    rel = (env.target - env.vehicle.position).numpy().astype(np.float64)
+    yaw = np.arctan2(rel[:, 1], rel[:, 0]) + expert.grid_heading[picks]
+    climb, speed = expert.grid_climb[picks], expert.grid_speed[picks]
+    return np.stack((speed * np.cos(climb) * np.cos(yaw), speed * np.cos(climb) * np.sin(yaw),
+                     speed * np.sin(climb)), 1)
+
+
 def test_never_picks_a_colliding_candidate_when_a_free_one_exists() -> None:
     env = NavEnv(load_scenario("complex_dynamic"), batch_size=24, seed=11, device="cpu")
     env.reset()
     expert = Expert()
-    hover = np.zeros((24, 3))
+    rng = np.random.default_rng(0)
+    n_grid = len(expert.grid_heading)
+    checked_free = 0
     for _ in range(30):
         command = expert.plan(env)
         free = expert.free.copy()
         _, worst = expert.score(env, command)
-        assert (worst[free] <= 0.0).all()
-        _, hover_worst = expert.score(env, hover)
-        assert free[hover_worst <= 0.0].all()  # hover is a candidate: free if it is
+        assert (worst[free] <= 0.0).all()  # what it calls free, it scored free
+        # Where it found no free candidate, none of these candidates may be free either:
+        # hover and 12 random grid candidates per env.
+        others = [np.zeros((24, 3))] + [candidate_commands(expert, env, rng.integers(0, n_grid, 24))
+                                        for _ in range(12)]
+        for other in others:
+            _, other_worst = expert.score(env, other)
+            assert free[other_worst <= 0.0].all()
+            checked_free += int((other_worst <= 0.0).sum())
         env.step(torch.as_tensor(expert.act(env)))
+    assert checked_free > 0  # the check saw free candidates at all
 
 
 def test_bad_input_gives_a_valid_command() -> None:

@@ -53,6 +53,9 @@ class ExpertConfig:
             raise ValueError(f"ExpertConfig: need 0 < check_s <= commit_s <= horizon_s in {self}")
         if not self.speeds or min(self.speeds) <= 0.0 or not self.headings_deg:
             raise ValueError(f"ExpertConfig: need positive speeds and some headings in {self}")
+        if not self.climbs_deg or self.route_cell <= 0.0 or self.route_blocked_cost < 1.0:
+            raise ValueError(f"ExpertConfig: need climbs, route_cell > 0, blocked cost >= 1 in "
+                             f"{self}")
         if self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0:
             raise ValueError(f"ExpertConfig: invalid {self}")
 

@@ -8,11 +8,11 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    target), balls' velocity, bars' yaw rate. Parked balls (below the floor) are left out.
 2. *Prediction*: each visible obstacle's row at every check time t_k = k * check_s, k = 1..K
    (constant velocity, constant rate), shared by all candidates.
-3. *Rollouts*: each candidate velocity command is held for ``commit_s``, then a zero command
-   brakes the vehicle for the rest of the horizon (so a free candidate always leaves a way to
-   stop), flown through the vehicle's lag model (the same semi-implicit Euler, speed and
-   acceleration limits as the simulator's vehicle, at the control dt) and checked every
-   ``check_s``: the clearance is the least, over obstacles and
+3. *Rollouts*: each candidate velocity command is held for ``commit_s`` (by default the whole
+   horizon; when shorter, a zero command brakes the vehicle for the rest, so that a free
+   candidate leaves a way to stop), flown through the vehicle's lag model (the same
+   semi-implicit Euler, speed and acceleration limits as the simulator's vehicle, at the
+   control dt) and checked every ``check_s``: the clearance is the least, over obstacles and
    the flight volume's faces (floor, ceiling where there is one, the arena's walls and top), of
    the signed distance (:func:`~dnav_ros.sim.kernels.sdf`) minus the required distance --
    collision radius + margin, + margin_growth * t for moving obstacles.

@@ -10,6 +10,7 @@ itself is :mod:`dnav_ros.expert.kernels`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -20,6 +21,8 @@ from dnav_ros.expert.config import ExpertConfig
 from dnav_ros.perception import rotate_z
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.env import NavEnv
+
+Controller = Callable[[Observation], Tensor]  # the evaluation's controller type
 
 
 class Expert:
@@ -56,6 +59,8 @@ class Expert:
         if self.previous is None or len(self.previous) != b:
             self.previous = np.full((b, 3), np.nan)
             self.fields = None
+        elif self.fields is not None and self.fields.shape[1:] != self._field_shape(env):
+            self.fields = None  # another arena or target count: every route anew
         new = env.steps == 0
         self.previous[new] = np.nan
         self._route(env, np.ones(b, bool) if self.fields is None else new)
@@ -65,9 +70,10 @@ class Expert:
         return command
 
     def score(self, env: NavEnv, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The plan's own cost and worst clearance violation [B] of given world commands
-        [B,3] (a violation > 0: the command's rollout collides), against the previous
-        choices of the last :meth:`plan`, which it leaves as they are."""
+        """The plan's scoring of given world commands [B,3]: cost and worst clearance
+        violation [B] (> 0: the command's rollout collides). The smoothness term refers to the
+        last :meth:`plan`'s choices (which it leaves as they are), so a planned command's cost
+        here is not the one it was chosen with; its violation is."""
         if self.previous is None or len(self.previous) != env.batch_size:
             raise RuntimeError("Expert.score needs a plan of the same env first")
         _, cost, worst = self._run(env, np.ascontiguousarray(commands, np.float64))
@@ -101,14 +107,19 @@ class Expert:
         ))
         return command, cost, worst
 
+    def _field_shape(self, env: NavEnv) -> tuple[int, int, int]:
+        """(targets, ny, nx) of an env's route fields."""
+        nx, ny = (max(2, math.ceil(extent / self.cfg.route_cell))
+                  for extent in env.cfg.world.size[:2])
+        return env.targets.shape[1], ny, nx
+
     def _route(self, env: NavEnv, envs: np.ndarray) -> None:
         """Cost-to-go fields toward every target of the envs in bool mask ``envs``."""
         c, world = self.cfg, env.world
-        size = env.cfg.world.size
-        nx, ny = (max(2, math.ceil(extent / c.route_cell)) for extent in size[:2])
+        _, ny, nx = self._field_shape(env)
         targets = env.targets.cpu().numpy().astype(np.float64)
         if self.fields is None:
-            self.fields = np.zeros((env.batch_size, targets.shape[1], ny, nx), np.float32)
+            self.fields = np.zeros((env.batch_size, *self._field_shape(env)), np.float32)
         out = np.empty((ny, nx))
         for b in np.flatnonzero(envs):
             for j in range(targets.shape[1]):
@@ -124,7 +135,7 @@ class Expert:
         command = torch.as_tensor(self.plan(env), dtype=torch.float32, device=env.device)
         return rotate_z(command, -env.psi0) / env.pcfg.max_speed
 
-    def controller(self, env: NavEnv):
+    def controller(self, env: NavEnv) -> Controller:
         """An evaluation controller (observation -> action) bound to ``env``."""
 
         def act(obs: Observation) -> Tensor:

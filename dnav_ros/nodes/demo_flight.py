@@ -136,10 +136,10 @@ def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, l
                              color=moving if i in moving_boxes else "0.4"))
     for i, (cx, cy, _, _, r) in enumerate(data["cylinders"]):
         ax.add_patch(Circle((cx, cy), r, color=moving if i in moving_cyl else "0.4", lw=0))
-    for cx, cy, cz, r in data["spheres"]:
-        if cz + r > 0.0:  # in flight (a waiting ball is parked below the floor)
-            ax.add_patch(Circle((cx, cy), r, color=moving, lw=0))
-    if moving_boxes or moving_cyl:
+    flying = [row for row in data["spheres"] if row[2] + row[3] > 0.0]  # parked: below floor
+    for cx, cy, _, r in flying:
+        ax.add_patch(Circle((cx, cy), r, color=moving, lw=0))
+    if moving_boxes or moving_cyl or flying:
         ax.plot([], [], "s", color=moving, label="moving (where at the end)")
     for row in data["capsules"]:
         ax.plot([row[0], row[3]], [row[1], row[4]], color="tab:orange", lw=1)

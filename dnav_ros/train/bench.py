@@ -15,8 +15,9 @@ from dnav_ros.train.trainer import PROGRESS
 
 
 def _rate(run: Path, envs: int, warmup_steps: int) -> tuple[float, dict[str, float]]:
-    """env-steps/s and the split's seconds per env-step after the first ``warmup_steps``
-    (kernel compilation, first allocations), from the run's per-step progress lines."""
+    """env-steps/s and the split (each part's share of the wall time) after the first
+    ``warmup_steps`` (kernel compilation, first allocations), from the run's per-step progress
+    lines."""
     lines = [json.loads(x) for x in (run / PROGRESS).read_text().splitlines()]
     first = next(x for x in lines if x["step"] >= warmup_steps)
     last = lines[-1]
@@ -33,6 +34,8 @@ def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int) -> dic
     from dnav_ros.train.dagger import imitate
     from dnav_ros.train.trainer import train
 
+    if rollouts < 1:
+        raise ValueError("bench_train: time at least one rollout")
     base = TrainConfig(envs=envs, timesteps=32 * (rollouts + 1), log_seconds=0.0,
                        threads=threads, checkpoint_minutes=1e9)
     report: dict = {"bench": "train", "envs": envs, "rollouts_timed": rollouts}

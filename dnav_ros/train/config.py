@@ -13,7 +13,8 @@ STAGE_SCENARIO = {"base": "medium_dynamic", "mission": "ring_crossing", "imitate
 @dataclass(frozen=True)
 class TrainConfig:
     stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active);
-    # "imitate": DAgger (the PPO settings below are then unused but rollouts: the fit period)
+    # "imitate": DAgger (of the PPO settings below it uses rollouts, the fit period, and
+    # grad_norm_clip; it simulates in its own process, sim_workers does not apply)
     scenario: str = ""  # empty: the stage's scenario (medium_dynamic / ring_crossing)
     envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
     timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
@@ -66,6 +67,12 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.stage must be one of {STAGES}, not {self.stage!r}")
         if self.envs * self.rollouts % self.mini_batches:
             raise ValueError("envs * rollouts must be divisible by mini_batches")
+        if self.dagger_batch < 1 or self.dagger_updates_per_label < 0:
+            raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
+        if self.dagger_buffer < max(self.envs, self.dagger_batch):
+            # Smaller, and a tick's labels would overwrite each other or no minibatch fit.
+            raise ValueError("TrainConfig: dagger_buffer must hold a tick's labels (envs) and "
+                             "a minibatch (dagger_batch)")
 
     @property
     def scenario_name(self) -> str:

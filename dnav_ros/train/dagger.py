@@ -8,7 +8,7 @@ action and stored in a bounded ring buffer (float16 observations: depths and poi
 coordinates of at most a few metres keep ~3 significant digits, far below the LiDAR's noise),
 and the actor mean is fitted to the labels by MSE, ``dagger_updates_per_label`` sampled
 labels per collected one. The critic is left alone here: the PPO stage that follows warms it
-up with the actor frozen.
+up with the actor frozen (``--critic-warmup-steps``).
 
 A short torch loop rather than the ``imitation`` package: its DAgger is built around gymnasium
 environments and Stable-Baselines3 policies, while the expert here must read the batched
@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from dnav_ros.config import to_dict
-from dnav_ros.expert import Expert
+from dnav_ros.expert import Expert, ExpertConfig
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation, observation_shapes
 from dnav_ros.policy.config import NetworkConfig
@@ -155,14 +155,15 @@ def imitate(
             group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
     env = NavEnv(sim, pcfg, tcfg.envs, tcfg.seed + counters["step"], device="cpu")
-    expert = Expert()
+    # The teacher sees what the student's sensing radius covers (and the static map's route).
+    expert = Expert(ExpertConfig(visible_radius=pcfg.sensing_radius))
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
     gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
     outcomes = Outcomes()
     losses: deque[float] = deque(maxlen=200)
     split = Split()
     (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
-    init_label = str(init) if init is not None else extra.get("init")
+    init_label = extra.get("init") if resume else None if init is None else str(init)
     print(f"[dnav train] stage imitate, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
           f"{max(0, tcfg.timesteps - counters['step'])} steps, buffer {tcfg.dagger_buffer} "
           f"labels ({buffer.nbytes / 2**30:.1f} GiB) -> {run}", flush=True)
@@ -205,7 +206,7 @@ def imitate(
                         "step": counters["step"], "env_steps": counters["labels"],
                         "env_steps_per_s": round((counters["labels"] - logged_labels)
                                                  / max(now - last_log, 1e-9), 1),
-                        "elapsed_s": round(now - started, 1),
+                        "elapsed_s": round(now - started, 3),
                         "beta": round(beta(tcfg, counters["labels"]), 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
                         "buffer": buffer.size, "split_s": split.summary(),
@@ -236,7 +237,7 @@ def _fit(
     optimizer: torch.optim.Optimizer,
     buffer: LabelBuffer,
     gen: torch.Generator,
-    counters: dict[str, int],
+    counters: dict[str, float],
     losses: deque[float],
 ) -> None:
     """Minibatch steps on the actor mean for the samples owed (``dagger_updates_per_label``

@@ -41,7 +41,8 @@ PROGRESS = "progress.jsonl"  # one JSON line per log period: the training curve
 
 
 class DNavPPO(PPO):
-    """skrl's PPO plus wall-clock checkpoints and a progress line (no change to the algorithm)."""
+    """skrl's PPO plus wall-clock checkpoints, a progress line with the time split, and an
+    optional critic warm-up (the algorithm itself is skrl's)."""
 
     def setup_run(
         self,
@@ -114,7 +115,7 @@ class DNavPPO(PPO):
             "step": self.start_step + timestep + 1,
             "env_steps": (self.start_step + timestep + 1) * self.env.num_envs,
             "env_steps_per_s": round(rate, 1),
-            "elapsed_s": round(now - self.started, 1),
+            "elapsed_s": round(now - self.started, 3),
             "lr": self.scheduler.get_last_lr()[0] if self.scheduler else self.tcfg.learning_rate,
             "split_s": self.env.split.summary(),
             **self.env.stats.summary(),
