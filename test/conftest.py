@@ -36,13 +36,3 @@ def per_point_path(request, choose_path):
     ops (the reference and CUDA path). One semantics, one set of tests."""
     choose_path(request.param)
     return request.param
-
-
-@pytest.fixture(scope="session")
-def roofed_empty(tmp_path_factory) -> Path:
-    """The empty arena with a roof at 4.5 m in every episode: the shipped models were trained
-    under one, before training drew roofs, and are flown here under it (the preset has none)."""
-    path = tmp_path_factory.mktemp("scenario") / "empty_roofed.yaml"
-    path.write_text("name: empty_roofed\nworld:\n  n_static: 0\n  ceiling_probability: 1.0\n"
-                    "  ceiling_height: [4.5, 4.5]\n")
-    return path

@@ -53,19 +53,18 @@ def test_untrained_rows_are_reported_not_filled(tmp_path):
     assert "Top-six" not in again and again.count(NOTES) == 1
 
 
-def test_shipped_base_model_reaches_the_goal_in_an_easy_preset(roofed_empty):
-    """`dnav eval` on the shipped model, a handful of episodes in the empty arena (under the
-    roof it was trained with)."""
+def test_shipped_base_model_reaches_the_goal_in_an_easy_preset():
+    """`dnav eval` on the shipped model, a handful of episodes in the (roofless) empty arena."""
     import subprocess
     import sys
 
     out = subprocess.run(
         [sys.executable, "-m", "dnav_ros.cli", "eval", "--model", "builtin:dnav_base",
-         "--scenario", str(roofed_empty), "--episodes", "4", "--seed", "0", "--json"],
+         "--scenario", "empty", "--episodes", "4", "--seed", "0", "--json"],
         capture_output=True, text=True, check=True, timeout=600,
     ).stdout.strip().splitlines()
     result = json.loads(out[-1])
-    assert result["episodes"] == 4 and result["scenario"] == str(roofed_empty)
-    assert result["success_rate"] > 0  # at least one of the four reaches the goal
+    assert result["episodes"] == 4 and result["scenario"] == "empty"
+    assert result["success_rate"] >= 0.75  # 30 of 30 held-out episodes when it shipped
     assert set(result) >= {"success_rate", "collision_rate", "timeout_rate", "mean_speed",
                            "cross_rate", "seed"}

@@ -36,9 +36,7 @@ from dnav_ros.nodes.navigator import NavigatorNode
 from dnav_ros.nodes.sim_bridge import SimBridgeConfig, SimBridgeNode, velocity_to_action
 from dnav_ros.perception import action_to_velocity
 
-# The flights fly the empty arena under the roof the shipped model was trained with
-# (conftest.roofed_empty).
-SCENARIO, SEED = "empty_roofed", 0
+SCENARIO, SEED = "empty", 0  # no roof: the presets have none, and the model expects none
 DOMAIN = own_domain(1)
 # Long enough for a trained model to cross the 40 m arena at up to 3 m/s (~260 steps).
 HORIZON = 400
@@ -61,7 +59,7 @@ def model(tmp_path_factory) -> str:
 
 
 @pytest.fixture(scope="module")
-def flight(model, roofed_empty, tmp_path_factory):
+def flight(model, tmp_path_factory):
     """One lock-step episode, recorded on the simulation's clock into a rosbag2 folder."""
     bag_dir = tmp_path_factory.mktemp("flight") / "flight"
     trajectory = bag_dir.parent / "trajectory.npz"
@@ -97,7 +95,7 @@ def flight(model, roofed_empty, tmp_path_factory):
             # hear the navigator's commands then (the lock-step flight outruns discovery).
             assert ros.spin_until(lambda: subs["/cmd_vel"].get_publisher_count() > 0, 60.0)
             bridge = dnav_process(["run", "sim_bridge", "--ros-args",
-                                   "-p", f"scenario:={roofed_empty}", "-p", f"seed:={SEED}",
+                                   "-p", f"scenario:={SCENARIO}", "-p", f"seed:={SEED}",
                                    "-p", f"horizon:={HORIZON}", "-p", "episodes:=1",
                                    "-p", "min_subscribers:=2",
                                    "-p", f"trajectory_out:={trajectory}"], DOMAIN)
@@ -112,7 +110,7 @@ def flight(model, roofed_empty, tmp_path_factory):
             stop_process(proc)
     assert finished and episodes, "the closed loop produced no episode outcome"
     return {"episode": episodes[0], "bag": bag_dir, "summary": summary, "model": model,
-            "trajectory": trajectory, "scenario": roofed_empty}
+            "trajectory": trajectory, "scenario": SCENARIO}
 
 
 def test_trajectory_file_describes_the_flown_episode(flight):
