@@ -1,4 +1,4 @@
-"""Keep DDS traffic on this machine (REFERENCE.md section 2).
+"""Keep DDS traffic on this machine (docs/nodes.md).
 
 Fast DDS multicasts discovery on every interface by default; shared-memory transport plus
 localhost discovery keeps every packet local. These must be set before rclpy is imported,

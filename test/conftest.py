@@ -11,7 +11,7 @@ from dnav_ros.dds import isolate_dds
 isolate_dds()
 # A distinct domain per run so parallel CI jobs on one host never see each other's nodes.
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
-# ament_index lookups need the venv prefix (REFERENCE.md section 1).
+# ament_index lookups need the venv prefix (the ROS wheels install their index there).
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,7 +1,7 @@
 """A loopback model of PX4's offboard rules, on pymavlink, for the bridge's conformance tests.
 
-This is NOT PX4 and passing against it is not PX4 verification: it encodes only the rules in
-REFERENCE.md section 6, so the tests show conformance to that model.
+This is NOT PX4 and passing against it is not PX4 verification: it encodes only the offboard
+rules of docs/mavlink_bridge.md, so the tests show conformance to that model.
 
 - HEARTBEAT at 1 Hz from (system, 1): type quadrotor, autopilot PX4 (12), base_mode with the
   custom-mode flag (and armed flag), custom_mode = main << 16 | sub << 24.

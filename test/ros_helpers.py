@@ -1,7 +1,7 @@
 """Shared pieces of the node tests: the model under test, a private rclpy context, waiting.
 
 Waiting is always on a condition with a deadline (spin the executor until it holds), never a
-fixed sleep: DDS discovery takes anywhere from milliseconds to ~3 s (REFERENCE.md sec. 1).
+fixed sleep: DDS discovery takes anywhere from milliseconds to ~3 s.
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Conformance of the MAVLink bridge to a MODEL of PX4 (test/fake_px4.py), over loopback UDP.
 
-These tests are not PX4-verified: the fake encodes only the PX4 rules cited in REFERENCE.md
-section 6 (setpoint target and frame checks, OFFBOARD refused before about 1 s of stream,
-COM_OF_LOSS_T = 1 s, arming only on command). Running against PX4 SITL is described in
-docs/mavlink_bridge.md. Everything binds 127.0.0.1 on ephemeral ports; waits are polling loops
-with deadlines, and the ROS test waits for matching, never a fixed sleep.
+These tests are not PX4-verified: the fake encodes only the PX4 rules of docs/mavlink_bridge.md
+(setpoint target and frame checks, OFFBOARD refused before about 1 s of stream,
+COM_OF_LOSS_T = 1 s, arming only on command). Running against PX4 SITL is described there.
+Everything binds 127.0.0.1 on ephemeral ports; waits are polling loops with deadlines, and the
+ROS test waits for matching, never a fixed sleep.
 """
 
 from __future__ import annotations

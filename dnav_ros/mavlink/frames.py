@@ -1,7 +1,8 @@
 """ROS (ENU / FLU) to PX4 (NED / FRD) conversion, setpoint masks and PX4 custom modes.
 
-Pure functions and numbers (REFERENCE.md section 6), no pymavlink import, so they can be
-tested on their own; a test checks every constant against pymavlink's generated enums.
+Pure functions and numbers (PX4's MAVLink rules, docs/mavlink_bridge.md), no pymavlink import,
+so they can be tested on their own; a test checks every constant against pymavlink's generated
+enums.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 TYPE_MASK_VELOCITY_YAW_RATE = (
     IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_AX | IGNORE_AY | IGNORE_AZ | IGNORE_YAW
 )
-assert TYPE_MASK_VELOCITY_YAW_RATE == 1479  # 0x05C7, REFERENCE.md section 6
+assert TYPE_MASK_VELOCITY_YAW_RATE == 1479  # 0x05C7: velocity + yaw rate, what MAVROS sends
 
 # Companion identity and the commands the bridge sends.
 MAV_TYPE_ONBOARD_CONTROLLER = 18

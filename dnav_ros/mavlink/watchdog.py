@@ -1,8 +1,8 @@
 """The bridge's safety state machine: pure, on an injected clock, no I/O.
 
 It decides, every setpoint period, what velocity goes on the wire and which mode commands to
-send; ``link.MavlinkLink`` does the sending and reports back. Rules (issue 6, REFERENCE.md
-section 6):
+send; ``link.MavlinkLink`` does the sending and reports back. Rules (PX4's offboard rules,
+docs/mavlink_bridge.md):
 
 - A command is streamed only while it will still be younger than ``cmd_timeout`` when the next
   setpoint replaces it; otherwise zero velocity. So a stalled navigator's last command stays in

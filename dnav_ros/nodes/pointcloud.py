@@ -27,7 +27,7 @@ _NUMPY_OF = {
 LAYOUTS: dict[str, tuple[tuple[tuple[str, int, int], ...], int]] = {
     "xyz": ((("x", PointField.FLOAT32, 0), ("y", PointField.FLOAT32, 4),
              ("z", PointField.FLOAT32, 8)), 12),
-    # livox_ros_driver2, xfer_format 0 (REFERENCE.md sec. 5): packed, timestamp unaligned.
+    # livox_ros_driver2, xfer_format 0 (docs/nodes.md): packed, timestamp unaligned.
     "livox": ((("x", PointField.FLOAT32, 0), ("y", PointField.FLOAT32, 4),
                ("z", PointField.FLOAT32, 8), ("intensity", PointField.FLOAT32, 12),
                ("tag", PointField.UINT8, 16), ("line", PointField.UINT8, 17),

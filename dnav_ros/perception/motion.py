@@ -1,6 +1,6 @@
 """Velocity and acceleration of eq. 8's state, estimated from odometry positions (batched).
 
-FAST-LIO fills the pose of nav_msgs/Odometry but never the twist (REFERENCE.md sec. 5), so v and
+FAST-LIO fills the pose of nav_msgs/Odometry but never the twist (docs/architecture.md), so v and
 a come from differentiating positions through first-order low-pass filters. The simulator runs
 the same estimator on its odometry, so a policy is trained on the lag and noise of the estimate
 it gets onboard rather than on the true velocity: trained on the truth, the shipped model left

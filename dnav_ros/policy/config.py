@@ -1,4 +1,4 @@
-"""Network parameters (Fig. 2). Defaults follow the public D-NAV code (REFERENCE.md sec. 3)."""
+"""Network parameters (Fig. 2). Defaults follow the public D-NAV code."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Simulator parameters (Sec. IV.A of the paper, issue 3). Dataclass defaults are the single
+"""Simulator parameters (Sec. IV.A of the paper). Dataclass defaults are the single
 source of truth; ``config/scenarios/<name>.yaml`` holds only what a preset changes."""
 
 from __future__ import annotations

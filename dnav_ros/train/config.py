@@ -1,5 +1,5 @@
 """Training parameters. Defaults: the paper (lr 5e-4, v_max 3 m/s, 1,500-step horizon in the
-scenario) and the public D-NAV/NavRL PPO settings (REFERENCE.md section 3)."""
+scenario) and the public D-NAV/NavRL PPO settings."""
 
 from __future__ import annotations
 
