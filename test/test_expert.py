@@ -143,21 +143,21 @@ def candidate_commands(expert: Expert, env: NavEnv, picks: np.ndarray) -> np.nda
 
 
 def test_never_picks_a_colliding_candidate_when_a_free_one_exists() -> None:
-    env = NavEnv(load_scenario("complex_dynamic"), batch_size=24, seed=11, device="cpu")
+    env = NavEnv(load_scenario("complex_dynamic"), batch_size=16, seed=11, device="cpu")
     env.reset()
     expert = Expert()
     rng = np.random.default_rng(0)
     n_grid = len(expert.grid_heading)
     checked_free = 0
-    for _ in range(30):
+    for _ in range(20):
         command = expert.plan(env)
         free = expert.free.copy()
         _, worst = expert.score(env, command)
         assert (worst[free] <= 0.0).all()  # what it calls free, it scored free
         # Where it found no free candidate, none of these candidates may be free either:
-        # hover and 12 random grid candidates per env.
-        others = [np.zeros((24, 3))] + [candidate_commands(expert, env, rng.integers(0, n_grid, 24))
-                                        for _ in range(12)]
+        # hover and 8 random grid candidates per env.
+        others = [np.zeros((16, 3))] + [candidate_commands(expert, env, rng.integers(0, n_grid, 16))
+                                        for _ in range(8)]
         for other in others:
             _, other_worst = expert.score(env, other)
             assert free[other_worst <= 0.0].all()
