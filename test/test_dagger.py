@@ -91,3 +91,22 @@ def test_bench_train_reports_both_learners_and_their_split():
     # Fractions of the timed wall time: parts of one loop, so they cannot add up to more.
     for split in (report["ppo_split"], report["dagger_split"]):
         assert all(v >= 0 for v in split.values()) and sum(split.values()) <= 1.05
+
+
+@pytest.mark.parametrize("beta_labels, pilot", [(10**9, "expert"), (0, "student")])
+def test_beta_decides_who_flies_each_episode(tmp_path, beta_labels, pilot):
+    """beta ~1: every episode is the expert's; beta 0: every one the student's (10-step
+    episodes in the empty arena, so that a short run finishes several)."""
+    from dnav_ros.train.dagger import imitate
+
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text("name: tiny\nhorizon: 10\nworld:\n  n_static: 0\n")
+    tcfg = TrainConfig(stage="imitate", scenario=str(scenario), envs=4, timesteps=24,
+                       rollouts=4, mini_batches=4, dagger_buffer=200, dagger_batch=8,
+                       log_seconds=0.0, dagger_beta_labels=beta_labels)
+    imitate(tcfg, tmp_path / "run")
+    last = json.loads((tmp_path / "run" / "progress.jsonl").read_text().splitlines()[-1])
+    other = "student" if pilot == "expert" else "expert"
+    assert last["episodes"] >= 8
+    assert np.isfinite(last[f"{pilot}_success_rate"])
+    assert np.isnan(last[f"{other}_success_rate"])
