@@ -22,8 +22,6 @@ from dnav_ros.perception import rotate_z
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.env import NavEnv
 
-Controller = Callable[[Observation], Tensor]  # the evaluation's controller type
-
 
 class Expert:
     """Plans for every env of a :class:`~dnav_ros.sim.env.NavEnv` from its true state.
@@ -116,10 +114,11 @@ class Expert:
     def _route(self, env: NavEnv, envs: np.ndarray) -> None:
         """Cost-to-go fields toward every target of the envs in bool mask ``envs``."""
         c, world = self.cfg, env.world
-        _, ny, nx = self._field_shape(env)
+        shape = self._field_shape(env)
         targets = env.targets.cpu().numpy().astype(np.float64)
         if self.fields is None:
-            self.fields = np.zeros((env.batch_size, *self._field_shape(env)), np.float32)
+            self.fields = np.zeros((env.batch_size, *shape), np.float32)
+        _, ny, nx = shape
         out = np.empty((ny, nx))
         for b in np.flatnonzero(envs):
             for j in range(targets.shape[1]):
@@ -135,8 +134,9 @@ class Expert:
         command = torch.as_tensor(self.plan(env), dtype=torch.float32, device=env.device)
         return rotate_z(command, -env.psi0) / env.pcfg.max_speed
 
-    def controller(self, env: NavEnv) -> Controller:
-        """An evaluation controller (observation -> action) bound to ``env``."""
+    def controller(self, env: NavEnv) -> Callable[[Observation], Tensor]:
+        """An evaluation controller (observation -> action, as dnav_ros.eval takes them)
+        bound to ``env``."""
 
         def act(obs: Observation) -> Tensor:
             del obs  # privileged: the env's true state, not the observation
