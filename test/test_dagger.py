@@ -110,3 +110,33 @@ def test_beta_decides_who_flies_each_episode(tmp_path, beta_labels, pilot):
     assert last["episodes"] >= 8
     assert np.isfinite(last[f"{pilot}_success_rate"])
     assert np.isnan(last[f"{other}_success_rate"])
+
+
+def test_a_scenario_mixture_splits_the_envs_and_reports_each(tmp_path):
+    """Two scenarios of four envs each: both fly episodes (10- and 6-step horizons, so a short
+    run ends several in each), every tick labels all eight envs, and the progress line gives
+    each scenario's rates."""
+    from dnav_ros.train.dagger import imitate
+
+    names = []
+    for name, horizon in (("short", 6), ("long", 10)):
+        (tmp_path / f"{name}.yaml").write_text(
+            f"name: {name}\nhorizon: {horizon}\nworld:\n  n_static: 0\n")
+        names.append(str(tmp_path / f"{name}.yaml"))
+    tcfg = TrainConfig(stage="imitate", scenario=",".join(names), envs=8, timesteps=24,
+                       rollouts=4, mini_batches=4, dagger_buffer=400, dagger_batch=8,
+                       log_seconds=0.0, dagger_beta_labels=0)
+    imitate(tcfg, tmp_path / "run")
+    last = json.loads((tmp_path / "run" / "progress.jsonl").read_text().splitlines()[-1])
+    assert last["env_steps"] == last["buffer"] == 8 * 24
+    assert set(last["scenarios"]) == set(names)
+    short, long = (last["scenarios"][n]["episodes"] for n in names)
+    assert short == 4 * (24 // 6) and long == 4 * (24 // 10)
+    assert last["episodes"] == short + long
+
+
+@pytest.mark.parametrize("stage, envs", [("base", 8), ("imitate", 9)])
+def test_a_mixture_needs_the_imitate_stage_and_an_even_split(stage, envs):
+    with pytest.raises(ValueError, match="mixture"):
+        TrainConfig(stage=stage, scenario="dense_static,medium_dynamic", envs=envs, rollouts=16,
+                    mini_batches=1, dagger_batch=8)

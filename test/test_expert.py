@@ -210,3 +210,19 @@ def test_visible_radius_limits_what_the_expert_sees() -> None:
         assert (expert.score(env, straight)[1][0] > 0.0) == collides
     with pytest.raises(ValueError):
         ExpertConfig(commit_s=3.0, horizon_s=2.0)
+
+
+def test_the_label_depends_on_what_was_flown_not_on_an_unexecuted_plan() -> None:
+    """DAgger labels states another pilot flew: the smoothness reference and the previous
+    candidate are the vehicle's last command. An expert that planned every tick while a fixed
+    command flew, and one that never planned before, choose the same command."""
+    env = NavEnv(load_scenario("medium_dynamic"), batch_size=4, seed=5, device="cpu")
+    env.reset()
+    planning = Expert()
+    sideways = torch.tensor([[0.0, 0.6, 0.0]]).expand(4, 3)
+    for _ in range(10):
+        planning.plan(env)
+        env.step(sideways)
+    label = planning.plan(env)
+    np.testing.assert_array_equal(planning.previous, env.commands[0].double().numpy())
+    np.testing.assert_array_equal(label, Expert().plan(env))

@@ -26,8 +26,11 @@ from dnav_ros.sim.env import NavEnv
 class Expert:
     """Plans for every env of a :class:`~dnav_ros.sim.env.NavEnv` from its true state.
 
-    Keeps each env's previous choice (a candidate, and the smoothness term's reference); a
-    new episode (the env's step counter at 0) starts without one.
+    The previous choice (a candidate, and the smoothness term's reference) is the command the
+    env's vehicle flew last tick, whoever chose it: when the expert flies that is its own last
+    plan; when a student flies (DAgger) the label then depends only on what the student's
+    observation reflects (its velocity and acceleration), not on a plan nobody executed. A new
+    episode (the env's step counter at 0) starts without one.
     """
 
     def __init__(self, cfg: ExpertConfig | None = None) -> None:
@@ -54,16 +57,13 @@ class Expert:
         """World (ENU) velocity commands [B,3] for the env's current state; ``free`` tells
         where a collision-free candidate existed."""
         b = env.batch_size
-        if self.previous is None or len(self.previous) != b:
-            self.previous = np.full((b, 3), np.nan)
-            self.fields = None
-        elif self.fields is not None and self.fields.shape[1:] != self._field_shape(env):
-            self.fields = None  # another arena or target count: every route anew
+        if self.fields is not None and self.fields.shape != (b, *self._field_shape(env)):
+            self.fields = None  # another batch, arena or target count: every route anew
         new = env.steps == 0
+        self.previous = _f64(env.commands[0])
         self.previous[new] = np.nan
         self._route(env, np.ones(b, bool) if self.fields is None else new)
         command, _, worst = self._run(env, np.full((b, 3), np.nan))
-        self.previous = command.copy()
         self.free = worst <= 0.0
         return command
 

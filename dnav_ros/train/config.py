@@ -15,7 +15,10 @@ class TrainConfig:
     stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active);
     # "imitate": DAgger (of the PPO settings below it uses rollouts, the fit period, and
     # grad_norm_clip; it simulates in its own process, sim_workers does not apply)
-    scenario: str = ""  # empty: the stage's scenario (medium_dynamic / ring_crossing)
+    # Empty: the stage's scenario (medium_dynamic / ring_crossing). The imitate stage also takes
+    # a comma-separated mixture ("dense_static,complex_dynamic"): its envs are split evenly, one
+    # simulator per scenario, and their labels share one buffer.
+    scenario: str = ""
     envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
     timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
     seed: int = 1  # training worlds; evaluation uses seeds >= EVAL_SEED_BASE
@@ -69,6 +72,10 @@ class TrainConfig:
             raise ValueError("envs * rollouts must be divisible by mini_batches")
         if self.dagger_batch < 1 or self.dagger_updates_per_label < 0:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
+        names = self.scenario_names
+        if len(names) > 1 and (self.stage != "imitate" or self.envs % len(names)):
+            raise ValueError(f"TrainConfig: a scenario mixture ({self.scenario}) needs stage "
+                             "'imitate' and envs divisible by the number of scenarios")
         if self.dagger_buffer < max(self.envs, self.dagger_batch):
             # Smaller, and a tick's labels would overwrite each other or no minibatch fit.
             raise ValueError("TrainConfig: dagger_buffer must hold a tick's labels (envs) and "
@@ -77,6 +84,11 @@ class TrainConfig:
     @property
     def scenario_name(self) -> str:
         return self.scenario or STAGE_SCENARIO[self.stage]
+
+    @property
+    def scenario_names(self) -> tuple[str, ...]:
+        """The scenarios trained in (several only for an imitate mixture)."""
+        return tuple(name.strip() for name in self.scenario_name.split(","))
 
 
 # Evaluation worlds are drawn from seeds no training run uses (training seeds stay below this).

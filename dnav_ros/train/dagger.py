@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +121,18 @@ class Outcomes:
         return out
 
 
+@dataclass
+class _Part:
+    """One scenario of the training mixture: its simulator and teacher, the latest observation,
+    and which of its envs the expert flies this episode."""
+
+    name: str
+    env: NavEnv
+    expert: Expert
+    obs: Observation | None = None
+    by_expert: Tensor | None = None
+
+
 def imitate(
     tcfg: TrainConfig,
     run: Path,
@@ -140,7 +153,7 @@ def imitate(
     extra: dict = {}
     if source is not None:
         network, pcfg, ncfg, extra = load_checkpoint(source)
-    sim = training_scenario(tcfg)
+    sim = training_scenario(tcfg, tcfg.scenario_names[0])
     pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
@@ -154,49 +167,58 @@ def imitate(
         for group in optimizer.param_groups:  # a resume may lower it (--dagger-learning-rate)
             group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
-    env = NavEnv(sim, pcfg, tcfg.envs, tcfg.seed + counters["step"], device="cpu")
-    # The teacher sees what the student's sensing radius covers (and the static map's route).
-    expert = Expert(ExpertConfig(visible_radius=pcfg.sensing_radius))
+    names = tcfg.scenario_names
+    envs = tcfg.envs // len(names)
+    # Each scenario of a mixture its own simulator and teacher (seeded apart); the teacher sees
+    # what the student's sensing radius covers (and the static map's route).
+    parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
+                                tcfg.seed + counters["step"] + 100_003 * k, device="cpu"),
+                   Expert(ExpertConfig(visible_radius=pcfg.sensing_radius)))
+             for k, name in enumerate(names)]
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
     gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
-    outcomes = Outcomes()
+    outcomes = {name: Outcomes() for name in ("all", *names)}
     losses: deque[float] = deque(maxlen=200)
     split = Split()
     (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
     init_label = extra.get("init") if resume else None if init is None else str(init)
-    print(f"[dnav train] stage imitate, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
+    print(f"[dnav train] stage imitate, scenario {', '.join(names)}, {tcfg.envs} envs, "
           f"{max(0, tcfg.timesteps - counters['step'])} steps, buffer {tcfg.dagger_buffer} "
           f"labels ({buffer.nbytes / 2**30:.1f} GiB) -> {run}", flush=True)
 
     def save() -> None:
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
-            "init": init_label, **outcomes.summary()})
+            "init": init_label, **outcomes["all"].summary()})
         torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, run / OPTIMIZER)
 
     started = last_log = last_checkpoint = time.monotonic()
     logged_labels = counters["labels"]
-    obs = env.reset()
-    by_expert = torch.rand(tcfg.envs, generator=gen) < beta(tcfg, counters["labels"])
+    for part in parts:
+        part.obs = part.env.reset()
+        part.by_expert = torch.rand(envs, generator=gen) < beta(tcfg, counters["labels"])
     with interruptible():
         try:
             while counters["step"] < tcfg.timesteps:
-                with split("expert"):
-                    label = expert.act(env)
-                with split("inference"), torch.no_grad():
-                    student = network(obs.depth, obs.points, obs.point_mask, obs.state)[0]
-                buffer.add(obs, label)
-                with split("simulator"):
-                    result = env.step(torch.where(by_expert[:, None], label, student))
-                obs = result.obs
+                for part in parts:
+                    with split("expert"):
+                        label = part.expert.act(part.env)
+                    with split("inference"), torch.no_grad():
+                        student = network(*(getattr(part.obs, name) for name in INPUTS))[0]
+                    buffer.add(part.obs, label)
+                    with split("simulator"):
+                        result = part.env.step(torch.where(part.by_expert[:, None], label,
+                                                           student))
+                    part.obs = result.obs
+                    if result.episodes:
+                        ended = result.episodes["env"]
+                        for key in ("all", part.name):
+                            outcomes[key].add(result.episodes, part.by_expert[ended])
+                        part.by_expert[ended] = (torch.rand(len(ended), generator=gen)
+                                                 < beta(tcfg, counters["labels"]))
                 counters["step"] += 1
                 counters["labels"] += tcfg.envs
                 counters["owed"] += tcfg.envs * tcfg.dagger_updates_per_label
-                if result.episodes:
-                    ended = result.episodes["env"]
-                    outcomes.add(result.episodes, by_expert[ended])
-                    by_expert[ended] = (torch.rand(len(ended), generator=gen)
-                                        < beta(tcfg, counters["labels"]))
                 if counters["step"] % tcfg.rollouts == 0:
                     with split("update"):
                         _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
@@ -210,8 +232,10 @@ def imitate(
                         "beta": round(beta(tcfg, counters["labels"]), 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
                         "buffer": buffer.size, "split_s": split.summary(),
-                        **outcomes.summary(),
+                        **outcomes["all"].summary(),
                     }
+                    if len(parts) > 1:  # the student's rates in each scenario of the mixture
+                        line["scenarios"] = {name: outcomes[name].summary() for name in names}
                     with open(run / PROGRESS, "a") as fh:
                         fh.write(json.dumps(line) + "\n")
                     print(f"[dnav train] step {line['step']:>7}  labels {line['env_steps']:>9}  "

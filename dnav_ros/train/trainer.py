@@ -165,10 +165,11 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
 
 
-def training_scenario(tcfg: TrainConfig) -> SimConfig:
-    """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario, with
-    the mission stage's rewards and targets, and roofs drawn with ``tcfg.ceiling_probability``."""
-    sim = load_scenario(tcfg.scenario_name)
+def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
+    """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario (or
+    ``name``, one of a mixture's), with the mission stage's rewards and targets, and roofs drawn
+    with ``tcfg.ceiling_probability``."""
+    sim = load_scenario(name or tcfg.scenario_name)
     if tcfg.stage == "mission":
         # Eq. 14: R_func = R_base + R_cross, R_g only after the crossing; way-goal targets on.
         sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
