@@ -1,13 +1,18 @@
-"""run_node: Ctrl-C racing the executor is a clean exit; a real rcl error is not."""
+"""run_node: Ctrl-C racing the executor is a clean exit; a real rcl error is not; spin stops on
+a shutdown that nothing else wakes it for."""
 
 from __future__ import annotations
 
+import threading
+import time
+
 import pytest
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
-from dnav_ros.nodes.entry import run_node
+from dnav_ros.nodes.entry import WAKE_PERIOD, run_node, spin
 
 
 def _node() -> Node:
@@ -33,3 +38,31 @@ def test_an_rcl_error_while_running_propagates() -> None:
     with pytest.raises(_rclpy.RCLError, match="genuine"):
         run_node("entry_probe", _node, [], spin=_fail)
     assert not rclpy.ok()  # shut down all the same
+
+
+def test_spin_stops_when_the_context_shuts_down_and_nothing_wakes_it() -> None:
+    """The replay case: a timer on a sim clock that no /clock drives never fires, and the
+    shutdown reaches rcl without the executor's wake-up (what a lost wake-up looks like).
+    ``rclpy.spin`` waits forever there; ``spin`` notices within its wake period."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node("entry_probe", context=context,
+                parameter_overrides=[rclpy.parameter.Parameter("use_sim_time", value=True)])
+    node.create_timer(0.01, lambda: None)
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            spin(node)
+        except ExternalShutdownException:
+            pass  # what run_node treats as a normal stop
+        done.set()
+
+    threading.Thread(target=run, daemon=True).start()
+    time.sleep(0.3)
+    assert not done.is_set()  # the timer is on the stopped clock: nothing ran, nothing ended
+    started = time.monotonic()
+    context.handle.shutdown()  # rcl only: no on_shutdown callbacks, no guard condition
+    assert done.wait(2.0), "spin did not return after the context shut down"
+    assert time.monotonic() - started < 3 * WAKE_PERIOD
+    node.destroy_node()

@@ -18,7 +18,6 @@ MAV_FRAME_BODY_NED = 8
 IGNORE_X, IGNORE_Y, IGNORE_Z = 1, 2, 4
 IGNORE_VX, IGNORE_VY, IGNORE_VZ = 8, 16, 32
 IGNORE_AX, IGNORE_AY, IGNORE_AZ = 64, 128, 256
-FORCE_SET = 512
 IGNORE_YAW, IGNORE_YAW_RATE = 1024, 2048
 # Velocity + yaw rate: position, acceleration and yaw ignored (what MAVROS sends for cmd_vel).
 TYPE_MASK_VELOCITY_YAW_RATE = (

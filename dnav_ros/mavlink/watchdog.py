@@ -45,7 +45,6 @@ class BridgeState(str, Enum):
     LATCHED = "disengaged_latched"  # left OFFBOARD while engaged, or OFFBOARD failed
 
 
-LATCHED_STATES = (BridgeState.HOLD_REQUESTED, BridgeState.LATCHED)
 DRIVING_STATES = (BridgeState.STANDBY, BridgeState.ENGAGING, BridgeState.ENGAGED)
 
 

@@ -7,16 +7,39 @@ import signal
 from collections.abc import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+
+# s: the longest the executor waits before it looks at the context again.
+WAKE_PERIOD = 0.1
+
+
+def spin(node: Node, until: Callable[[], bool] = lambda: False) -> None:
+    """Run ``node``'s callbacks until the context shuts down (SIGINT, SIGTERM, a launch
+    shutdown) or ``until()`` is true.
+
+    The executor never waits longer than :data:`WAKE_PERIOD`, so stopping does not depend on
+    something waking its wait set: ``rclpy.spin`` waits without a timeout, and with
+    ``use_sim_time`` after a bag's ``/clock`` has stopped nothing does -- the node's timers run
+    on the stopped clock, and the shutdown's wake-up can land before the context reads as shut
+    down, so the executor goes back to waiting for good (a replayed node ignoring SIGTERM).
+    """
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok() and not until():
+            executor.spin_once(timeout_sec=WAKE_PERIOD)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0.0)
 
 
 def run_node(
     name: str,
     factory: Callable[[], Node],
     args: Sequence[str] | None = None,
-    spin: Callable[[Node], None] = rclpy.spin,
+    spin: Callable[[Node], None] = spin,
 ) -> None:
     """Run one node until Ctrl-C, a launch shutdown, or ``spin`` returning.
 

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 import torch
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
@@ -36,7 +35,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from dnav_ros.config import documented
 from dnav_ros.nodes.bag import BagPlayer
-from dnav_ros.nodes.entry import run_node
+from dnav_ros.nodes.entry import run_node, spin
 from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
@@ -367,13 +366,11 @@ class SimBridgeNode(Node):
 
 
 def _spin_until_done(node: SimBridgeNode) -> None:
-    while rclpy.ok() and not (node.done and node.cfg.exit_on_done):
-        rclpy.spin_once(node, timeout_sec=0.1)
-    if node.done and node.cfg.mode == "sim":
+    spin(node, until=lambda: node.done and node.cfg.exit_on_done)
+    if node.done and node.cfg.mode == "sim" and node.context.ok():
         # Let late subscribers fetch the latched ~/episode before the process goes away.
         deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
+        spin(node, until=lambda: time.monotonic() >= deadline)
 
 
 def main(args: Sequence[str] | None = None) -> None:

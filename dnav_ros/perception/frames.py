@@ -41,11 +41,6 @@ def euler_to_matrix(roll: Tensor, pitch: Tensor, yaw: Tensor) -> Tensor:
     ).reshape(*roll.shape, 3, 3)
 
 
-def yaw_of(rotation: Tensor) -> Tensor:
-    """Heading psi [B] of body->world rotations [B,3,3] (ZYX convention)."""
-    return torch.atan2(rotation[..., 1, 0], rotation[..., 0, 0])
-
-
 def reference_yaw(position: Tensor, target: Tensor) -> Tensor:
     """psi_0 [B]: direction UAV -> active target in the XY plane (Sec. III.C).
 

@@ -32,10 +32,6 @@ class Projection(NamedTuple):
     point_bin: Tensor
 
 
-def _extended_cells(cfg: PerceptionConfig) -> int:
-    return 2 * (cfg.n_elevation + 2) * _AZIMUTH_COPIES * cfg.n_azimuth
-
-
 _BIN_LUT: dict[tuple[PerceptionConfig, torch.device], Tensor] = {}
 
 

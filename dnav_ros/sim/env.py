@@ -31,6 +31,7 @@ from dnav_ros.perception import (
     rotate_z,
     scan_depth,
 )
+from dnav_ros.perception.frames import reference_yaw
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
 from dnav_ros.sim.lidar import Lidar
@@ -189,7 +190,7 @@ class NavEnv:
         self.targets.index_copy_(0, index, self._t(points))
         self.active.index_fill_(0, index, 0)
         first = self.targets[index, 0]
-        yaw = torch.atan2(first[:, 1] - start[:, 1], first[:, 0] - start[:, 0])
+        yaw = reference_yaw(start, first)  # the UAV starts facing its first target
         self.vehicle.reset(index, start, yaw)
         self.motion.reset(envs)
         self.ring_stage[ids] = 0
@@ -214,10 +215,7 @@ class NavEnv:
         command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
-        heading = torch.atan2(
-            target[:, 1] - v.odom_position[:, 1], target[:, 0] - v.odom_position[:, 0]
-        )
-        v.step(command, heading, cfg.dt)
+        v.step(command, reference_yaw(v.odom_position, target), cfg.dt)
         self.steps += 1
         self.tick += 1
         position = self._np(v.position)
