@@ -3,6 +3,7 @@ a shutdown that nothing else wakes it for."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -52,10 +53,8 @@ def test_spin_stops_when_the_context_shuts_down_and_nothing_wakes_it() -> None:
     done = threading.Event()
 
     def run() -> None:
-        try:
+        with contextlib.suppress(ExternalShutdownException):  # run_node's normal stop
             spin(node)
-        except ExternalShutdownException:
-            pass  # what run_node treats as a normal stop
         done.set()
 
     threading.Thread(target=run, daemon=True).start()

@@ -31,7 +31,7 @@ def test_a_replayed_navigator_stops_within_two_seconds_every_time() -> None:
                 player = dnav_process(["bag", "play", str(BAG), "--rate", "12", "--topics",
                                        "/cloud", "/odom", "/goal", "/clock",
                                        "--wait-subscribers", "30"], DOMAIN)
-                assert ros.spin_until(lambda: player.poll() is not None, 60.0)
+                assert ros.spin_until(lambda p=player: p.poll() is not None, 60.0)
                 assert player.returncode == 0
                 ros.spin_until(lambda: False, 0.3)  # the clock has stopped; the node idles
                 assert commands, "the navigator commanded nothing during the replay"
@@ -40,7 +40,8 @@ def test_a_replayed_navigator_stops_within_two_seconds_every_time() -> None:
                 try:
                     nav.wait(EXIT_S)
                 except subprocess.TimeoutExpired:
-                    raise AssertionError(f"navigator still running {EXIT_S} s after SIGTERM")
+                    raise AssertionError(f"navigator still running {EXIT_S} s after SIGTERM"
+                                         ) from None
                 exits.append(time.monotonic() - started)
                 assert nav.returncode == 0, nav.stderr.read().decode()
             finally:
