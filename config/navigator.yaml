@@ -1,11 +1,12 @@
 # ROS parameters of the navigator node (docs/nodes.md). The defaults live in
-# dnav_ros/nodes/navigation.py (NavigatorConfig); test_navigator_params.py keeps this file equal to
-# them. Floats are written with a decimal point: ROS parameters are typed.
+# dnav_ros/navigator/config.py (NavigatorConfig); the test suite keeps this file equal to them.
+# Perception parameters, v_max included, come from the model's sidecar, not from here.
+# Floats are written with a decimal point: ROS parameters are typed.
 navigator:
   ros__parameters:
     model: "builtin:dnav_base"      # .pt path (sidecar .json next to it) or builtin:NAME
     rate_hz: 20.0                   # Hz, control rate
-    max_speed: 3.0                  # m/s, must equal the model's perception max_speed
+    speed_cap: 0.0                  # m/s, 0: the model's v_max; lower caps the commanded speed
     stale_timeout: 0.3              # s, older cloud/odometry -> zero velocity
     goal_tolerance: 0.5             # m, final goal reached -> zero velocity
     lidar_extrinsic: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # LiDAR in body: x y z (m) roll pitch yaw (rad)

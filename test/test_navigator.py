@@ -19,7 +19,7 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
 from dnav_ros.config import to_dict
-from dnav_ros.nodes.navigation import NavigatorConfig
+from dnav_ros.navigator import NavigatorConfig
 from dnav_ros.nodes.navigator import NavigatorNode
 from dnav_ros.nodes.pointcloud import make_cloud
 from dnav_ros.perception import ScanHistory, observe
@@ -295,13 +295,13 @@ def test_parameters_from_yaml(ros, model, tmp_path):
     assert node.cfg.rate_hz == 10.0 and node.cfg.stale_timeout == 0.5
     assert node.cfg.lidar_extrinsic == (0.1, 0.0, -0.05, 0.0, 0.0, 3.14159)
     assert node.cfg.period == 0.1
-    described = node.describe_parameters(["model", "max_speed", "lidar_extrinsic"])
+    described = node.describe_parameters(["model", "speed_cap", "lidar_extrinsic"])
     assert all(d.description and d.read_only for d in described)
 
 
-def test_max_speed_mismatch_is_a_clear_start_up_error(ros, model):
+def test_a_speed_cap_above_the_models_v_max_is_a_clear_start_up_error(ros, model):
     from rclpy.parameter import Parameter
 
-    with pytest.raises(ModelMismatchError, match="max_speed"):
+    with pytest.raises(ModelMismatchError, match="speed_cap=4.5 exceeds the model's max_speed"):
         NavigatorNode(context=ros.context, parameter_overrides=[
-            Parameter("model", value=model), Parameter("max_speed", value=1.5)])
+            Parameter("model", value=model), Parameter("speed_cap", value=4.5)])

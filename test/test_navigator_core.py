@@ -11,7 +11,7 @@ import pytest
 import torch
 from ros_helpers import one_torch_thread, untrained_model  # noqa: F401 (autouse)
 
-from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore
+from dnav_ros.navigator import NavigatorConfig, NavigatorCore
 from dnav_ros.perception import ScanHistory, euler_to_matrix, observe
 from dnav_ros.perception.motion import MotionEstimator
 from dnav_ros.policy import ModelMismatchError, load_policy
@@ -183,9 +183,24 @@ def test_matches_the_batched_perception(policy):
     torch.testing.assert_close(result.obs.state, obs.state)
 
 
-def test_max_speed_must_match_the_model(policy):
-    with pytest.raises(ModelMismatchError, match=r"max_speed=2.0 differs .* max_speed=3.0"):
-        make_core(policy, max_speed=2.0)
+def test_speed_cap_only_lowers_the_models_v_max(policy):
+    """v_max is the sidecar's; speed_cap clips the command's norm below it, keeps its direction,
+    and is refused above it."""
+    with pytest.raises(ModelMismatchError, match=r"speed_cap=3.5 exceeds .* max_speed=3.0"):
+        make_core(policy, speed_cap=3.5)
+    assert make_core(policy).speed_limit == policy.perception.max_speed == 3.0
+    velocities = []
+    for cap in (0.0, 0.01):
+        core = make_core(policy, speed_cap=cap)
+        core.set_targets(np.array([[10.0, 3.0, 1.5]]), "")
+        feed(core, 0.0, position=(0.0, 0.0, 1.5), points=cloud(2))
+        velocities.append(core.tick(0.0).velocity)
+    free, capped = velocities
+    assert np.linalg.norm(free) > 0.01
+    np.testing.assert_allclose(capped, free * 0.01 / np.linalg.norm(free), rtol=1e-6)
+
+
+def test_invalid_parameters_are_refused():
     with pytest.raises(ValueError, match="tick_source"):
         NavigatorConfig(tick_source="cloud")
     with pytest.raises(ValueError, match="lidar_extrinsic"):

@@ -9,7 +9,7 @@ import pytest
 import torch
 from ros_helpers import SHIPPED_MODEL, one_torch_thread  # noqa: F401 (autouse)
 
-from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore
+from dnav_ros.navigator import NavigatorConfig, NavigatorCore
 from dnav_ros.policy import load_policy
 from dnav_ros.sim.config import SimConfig, WorldConfig
 from dnav_ros.sim.env import NavEnv

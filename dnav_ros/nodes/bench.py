@@ -46,7 +46,7 @@ def bench_node(
     child = subprocess.Popen(
         [sys.executable, "-m", "dnav_ros.cli", "run", "navigator", "--ros-args",
          "-p", f"model:={policy.path}", "-p", f"rate_hz:={float(rate)}",
-         "-p", f"max_speed:={policy.perception.max_speed}", "--log-level", "error"],
+         "--log-level", "error"],
         env=dict(os.environ),
     )
     context = rclpy.Context()

@@ -48,8 +48,7 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
     traj_file = Path(tempfile.mkdtemp(prefix="dnav-demo-")) / "episode.npz"
     env = dict(os.environ)
     nav_cmd = node_command(
-        "navigator", f"model:={policy.path}", f"max_speed:={policy.perception.max_speed}",
-        "use_sim_time:=true", "tick_source:=odom")
+        "navigator", f"model:={policy.path}", "use_sim_time:=true", "tick_source:=odom")
     nav = subprocess.Popen([*nav_cmd, "--log-level", "warn"], env=env)
     recorder = None
     if bag:

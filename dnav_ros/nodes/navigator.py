@@ -1,9 +1,10 @@
 """ROS 2 node ``navigator``: LiDAR cloud + odometry + goal -> D-Nav policy -> ``cmd_vel``.
 
-A thin shell over :class:`dnav_ros.nodes.navigation.NavigatorCore`: it decodes messages, calls
-the core, publishes ``cmd_vel`` (geometry_msgs/TwistStamped, ENU, frame_id = the odometry frame)
-the moment a tick has computed it, and only then the debug topics. No callback lets an exception
-out: bad input is reported (throttled) and the vehicle is told to hold still. See docs/nodes.md.
+A thin shell over :mod:`dnav_ros.navigator`: it decodes messages, calls the core when the tick
+schedule says, publishes ``cmd_vel`` (geometry_msgs/TwistStamped, ENU, frame_id = the odometry
+frame) the moment a tick has computed it, and only then the debug topics. No callback lets an
+exception out: bad input is reported (throttled) and the vehicle is told to hold still. See
+docs/nodes.md.
 """
 
 from __future__ import annotations
@@ -24,20 +25,13 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
+from dnav_ros.navigator import NavigatorConfig, NavigatorCore, TickResult, TickSchedule
 from dnav_ros.nodes.entry import run_node
 from dnav_ros.nodes.msgs import seconds_stamp, stamp_seconds
-from dnav_ros.nodes.navigation import NavigatorConfig, NavigatorCore, TickResult
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import read_xyz
 from dnav_ros.perception import quaternion_to_matrix, rotate_z
 from dnav_ros.policy import load_policy
-
-CHECKS_PER_PERIOD = 4
-CLOUD_GRACE = 1.25  # periods from a cloud tick to the fallback timer tick
-CLOUD_SPACING = 0.9  # periods at least between two cloud ticks
-ODOM_WATCHDOG = 1.5  # odom mode: periods without odometry before the timer ticks
-TIMER_SLACK = 1e-4  # s: a check this close to the due time ticks (timer jitter)
-NOT_READY = ("no_goal", "no_odometry", "no_cloud")  # odom mode: no first command yet (_tick)
 
 
 class NavigatorNode(Node):
@@ -50,6 +44,7 @@ class NavigatorNode(Node):
         torch.set_num_threads(self.cfg.threads)
         policy = load_policy(self.cfg.model)
         self.core = NavigatorCore(self.cfg, policy)  # raises ModelMismatchError on a mismatch
+        self.schedule = TickSchedule(self.cfg)
         self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
         self.depth_pub = self.create_publisher(Image, "~/depth", 1)
@@ -58,20 +53,18 @@ class NavigatorNode(Node):
         self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
         self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
-        # A check timer at CHECKS_PER_PERIOD x rate_hz rather than one timer at rate_hz, so that a
-        # tick's due time can follow the clouds (see _schedule) without racing them.
-        self.timer = self.create_timer(self.cfg.period / CHECKS_PER_PERIOD, self._on_timer)
-        self.last_tick: float | None = None  # node-clock seconds
-        self.last_tick_from_input = False
-        self.next_due: float | None = None
+        self.timer = self.create_timer(self.schedule.check_period, self._on_timer)
         self.decode_ms = 0.0
         self.cloud_in: float | None = None  # perf_counter at the last cloud callback's entry
         self.cloud_to_cmd_ms: float | None = None  # that callback -> its cmd_vel published
         self.ticks = 0
-        self.commanded = False  # a cmd_vel has been published (odom mode: see _tick)
         self.get_logger().info(
             f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
         )
+        if self.core.speed_limit < policy.perception.max_speed:
+            self.get_logger().info(
+                f"speed capped at {self.core.speed_limit} m/s (speed_cap), below the model's "
+                f"v_max of {policy.perception.max_speed} m/s")
         self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
 
     # ------------------------------------------------------------------------ helpers
@@ -80,39 +73,6 @@ class NavigatorNode(Node):
 
     def _warn(self, text: str) -> None:
         self.get_logger().warning(text, throttle_duration_sec=self.cfg.warn_period)
-
-    def _maybe_tick_on_input(self) -> None:
-        """Timer mode: a new cloud in the history is acted on at once. Not twice within one
-        period after another cloud tick (caps the rate for clouds faster than rate_hz), but
-        always after a timer tick: that one ran without this cloud, and waiting for the next
-        timer tick would lock the ticks into the wrong phase (measured: 40 ms latency)."""
-        cfg = self.cfg
-        if cfg.tick_source != "timer" or not cfg.tick_on_cloud:
-            return
-        now = self._now()
-        if (
-            self.last_tick is not None
-            and self.last_tick_from_input
-            and now - self.last_tick < CLOUD_SPACING * cfg.period
-        ):
-            return
-        self._tick(now, from_input=True)
-
-    def _schedule(self, now: float, from_input: bool) -> None:
-        """When the timer ticks next. After a cloud tick: a little over one period later, so the
-        next cloud (due one period later, give or take jitter) wins the race and clouds at
-        rate_hz drive every tick; the timer ticks between slower clouds (10 Hz Mid-360) and
-        keeps zero commands flowing when inputs stop. Timer ticks follow a fixed schedule (no
-        drift). In odom mode the timer is only that watchdog."""
-        period = self.cfg.period
-        if self.cfg.tick_source == "odom":
-            self.next_due = now + ODOM_WATCHDOG * period
-        elif from_input:
-            self.next_due = now + CLOUD_GRACE * period
-        elif self.next_due is None or self.next_due + period <= now:
-            self.next_due = now + period
-        else:
-            self.next_due += period
 
     # ---------------------------------------------------------------------- callbacks
     def _on_cloud(self, msg: PointCloud2) -> None:
@@ -125,8 +85,9 @@ class NavigatorNode(Node):
         except Exception as exc:  # never crash on a bad message
             self._warn(f"cloud dropped: {exc}")
             return
-        if pushed:
-            self._maybe_tick_on_input()
+        now = self._now()
+        if self.schedule.on_input(now, odometry=False, pushed=pushed):
+            self._tick(now, from_input=True)
 
     def _on_odom(self, msg: Odometry) -> None:
         try:
@@ -146,10 +107,9 @@ class NavigatorNode(Node):
         except Exception as exc:
             self._warn(f"odometry dropped: {exc}")
             return
-        if self.cfg.tick_source == "odom":
-            self._tick(self._now(), from_input=True)
-        elif pushed:
-            self._maybe_tick_on_input()
+        now = self._now()
+        if self.schedule.on_input(now, odometry=True, pushed=pushed):
+            self._tick(now, from_input=True)
 
     def _set_targets(self, poses: Sequence[PoseStamped], frame_id: str, what: str) -> None:
         try:
@@ -169,13 +129,12 @@ class NavigatorNode(Node):
 
     def _on_timer(self) -> None:
         now = self._now()
-        if self.next_due is None or now >= self.next_due - TIMER_SLACK:
+        if self.schedule.on_timer(now):
             self._tick(now, from_input=False)
 
     # --------------------------------------------------------------------------- tick
     def _tick(self, now: float, from_input: bool) -> None:
-        self.last_tick, self.last_tick_from_input = now, from_input
-        self._schedule(now, from_input)
+        """One tick the schedule granted: the core's command out first, then the status."""
         try:
             result = self.core.tick(now)
         except Exception as exc:
@@ -191,14 +150,8 @@ class NavigatorNode(Node):
         cmd.twist.linear.x, cmd.twist.linear.y, cmd.twist.linear.z = (
             float(v) for v in result.velocity
         )
-        # A lock-step simulator waits for the first command and offers the tick again: one
-        # sent before our goal or first cloud arrived (topics are discovered one by one) would
-        # be flown as a zero command, and the run would depend on discovery order. Once
-        # commanding, a hold is always sent (a cancelled goal must stop the vehicle).
-        starting = self.cfg.tick_source == "odom" and not self.commanded
-        if not (starting and result.state in NOT_READY):
+        if self.schedule.publishes(result.state):
             self.cmd_pub.publish(cmd)  # first: everything below is for people, not the vehicle
-            self.commanded = True
         if from_input and self.cloud_in is not None and self.cfg.tick_source == "timer":
             self.cloud_to_cmd_ms = (time.perf_counter() - self.cloud_in) * 1e3
         self.ticks += 1

@@ -3,7 +3,8 @@
 ``NavigatorCore`` owns the scan history, the motion estimator, the target list and the policy,
 and decides each tick whether to fly or to hold still (and says why). Every method takes the
 current time as an argument, so tests drive it with a fake clock; the ROS node
-(:mod:`dnav_ros.nodes.navigator`) only converts messages and publishes.
+(:mod:`dnav_ros.nodes.navigator`) only converts messages and publishes, when
+:mod:`dnav_ros.navigator.schedule` says.
 """
 
 from __future__ import annotations
@@ -11,13 +12,12 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from dnav_ros.config import documented
+from dnav_ros.navigator.config import NavigatorConfig
 from dnav_ros.perception import (
     MotionEstimator,
     Observation,
@@ -30,79 +30,21 @@ from dnav_ros.perception import (
 )
 from dnav_ros.policy import LoadedPolicy, ModelMismatchError
 
-TICK_SOURCES = ("timer", "odom")
 
+def speed_limit(cfg: NavigatorConfig, policy: LoadedPolicy) -> float:
+    """The speed the node commands at most: the model's v_max, or ``speed_cap`` below it.
 
-@dataclass(frozen=True)
-class NavigatorConfig:
-    """Parameters of the navigator node (``config/navigator.yaml`` repeats these defaults)."""
-
-    model: str = documented(
-        "builtin:dnav_base", "TorchScript policy: a .pt path (its .json sidecar next to it) or "
-        "builtin:NAME for a model shipped in dnav_ros/models")
-    rate_hz: float = documented(20.0, "Hz, control rate: one perception + policy tick per period")
-    max_speed: float = documented(
-        3.0, "m/s, v_max; must equal the model's perception max_speed (the action scale and the "
-        "state entry it was trained with), else the node refuses to start")
-    stale_timeout: float = documented(
-        0.3, "s, a cloud or odometry older than this stops the vehicle (zero velocity)")
-    goal_tolerance: float = documented(
-        0.5, "m, the final goal counts as reached within this distance; then zero velocity")
-    lidar_extrinsic: tuple[float, ...] = documented(
-        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "LiDAR pose in the body frame: x, y, z (m), roll, pitch, "
-        "yaw (rad); applied to clouds whose frame_id is lidar_frame")
-    lidar_frame: str = documented(
-        "livox_frame", "cloud frame_id meaning the LiDAR frame (lidar_extrinsic is applied)")
-    body_frame: str = documented(
-        "body", "cloud frame_id meaning the body frame (FAST-LIO /cloud_registered_body); a "
-        "cloud in the odometry frame (FAST-LIO /cloud_registered) is taken as world-frame")
-    tick_source: str = documented(
-        "timer", "'timer': tick every 1/rate_hz (and at once when a cloud arrives, see "
-        "tick_on_cloud); 'odom': tick on every odometry message (lock-step simulation), with the "
-        "timer only as a watchdog")
-    tick_on_cloud: bool = documented(
-        True, "timer mode: tick as soon as a new cloud is in the history and restart the timer "
-        "from there, so a cloud waits for perception only, not for the timer phase")
-    pose_wait: float = documented(
-        0.1, "s, how long a cloud waits for odometry with its stamp before the latest pose is used")
-    threads: int = documented(1, "torch intra-op threads for perception and policy")
-    warn_period: float = documented(2.0, "s, minimum period of repeated warnings")
-
-    def __post_init__(self) -> None:
-        checks = {
-            "rate_hz": self.rate_hz > 0,
-            "max_speed": self.max_speed > 0,
-            "stale_timeout": self.stale_timeout > 0,
-            "goal_tolerance": self.goal_tolerance > 0,
-            "lidar_extrinsic": len(self.lidar_extrinsic) == 6
-            and all(math.isfinite(v) for v in self.lidar_extrinsic),
-            "tick_source": self.tick_source in TICK_SOURCES,
-            "pose_wait": self.pose_wait >= 0,
-            "threads": self.threads >= 1,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"NavigatorConfig: invalid {bad} in {self}")
-
-    @property
-    def period(self) -> float:
-        return 1.0 / self.rate_hz
-
-
-def check_model(cfg: NavigatorConfig, policy: LoadedPolicy) -> None:
-    """Refuse a model whose sidecar disagrees with the node's parameters, naming the parameter.
-
-    max_speed is rejected rather than rescaled: the network was trained to output actions in
-    units of its own v_max and sees v_max in its state vector, so flying it at another speed is a
-    different, untested policy.
+    A cap above v_max is refused, not honoured: the network outputs actions in units of its own
+    v_max and sees v_max in its state vector (eq. 8), so a faster flight would be a different,
+    untested policy. A lower cap only clips commands the policy chose.
     """
     trained = policy.perception.max_speed
-    if trained != cfg.max_speed:
+    if cfg.speed_cap > trained:
         raise ModelMismatchError(
-            f"parameter max_speed={cfg.max_speed} differs from the model's perception max_speed="
-            f"{trained} ({policy.path}); set max_speed: {trained} or use a model trained for "
-            f"{cfg.max_speed} m/s"
+            f"parameter speed_cap={cfg.speed_cap} exceeds the model's max_speed={trained} "
+            f"({policy.path}); a model flies at most at the speed it was trained for"
         )
+    return cfg.speed_cap or trained
 
 
 class CloudFrame:
@@ -164,7 +106,7 @@ class NavigatorCore:
     """Inputs (cloud, odometry, targets) -> one velocity command per :meth:`tick`."""
 
     def __init__(self, cfg: NavigatorConfig, policy: LoadedPolicy) -> None:
-        check_model(cfg, policy)
+        self.speed_limit = speed_limit(cfg, policy)  # raises ModelMismatchError above v_max
         self.cfg = cfg
         self.policy = policy
         self.pcfg = policy.perception
@@ -377,6 +319,9 @@ class NavigatorCore:
             t2 = time.perf_counter()
             velocity = action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
         velocity = velocity.double().numpy()
+        speed = float(np.linalg.norm(velocity))
+        if speed > self.speed_limit:
+            velocity *= self.speed_limit / speed
         latency = {
             "push_ms": self.push_ms,
             "perception_ms": (t1 - t0) * 1e3,
