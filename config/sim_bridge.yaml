@@ -2,14 +2,13 @@
 # dnav_ros/nodes/sim_bridge.py (SimBridgeConfig); test_sim_bridge.py keeps this file equal to them.
 sim_bridge:
   ros__parameters:
-    mode: "sim"                 # sim | replay
     scenario: "empty"           # preset name (config/scenarios) or a scenario YAML path
     seed: 0
     layout: "xyz"               # cloud layout: xyz | livox | fastlio
     lock_step: true             # advance only when the tick's cmd_vel has arrived
     lock_step_timeout: 5.0      # s (wall): then fly zero velocity for that tick
     cmd_timeout: 0.5            # s (sim), free-running: older commands -> zero velocity
-    min_subscribers: 1          # start: listeners on odom+cloud (lock-step), any topic (replay)
+    min_subscribers: 1          # lock-step start: listeners on odom and cloud
     horizon: 0                  # steps per episode, 0: the scenario's
     episodes: 1                 # 0: forever
     exit_on_done: true
@@ -17,7 +16,4 @@ sim_bridge:
     body_frame: "body"          # FAST-LIO body frame (odom child, cloud frame)
     marker_period: 1.0          # s (sim) between ~/obstacles updates
     trajectory_out: ""          # .npz with trajectory + world of each finished episode
-    bag: ""                     # replay: rosbag2 folder or .mcap
-    rate: 1.0                   # replay / free-running sim speed factor
-    loop: false                 # replay
-    start_offset: 0.0           # s, replay
+    rate: 1.0                   # free-running sim speed factor

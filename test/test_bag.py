@@ -7,6 +7,7 @@ import json
 import subprocess
 
 import numpy as np
+import pytest
 import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -115,3 +116,13 @@ def test_writer_metadata_and_schema(tmp_path):
     text = message_definition("nav_msgs/msg/Odometry")
     assert "MSG: std_msgs/Header" in text and "MSG: geometry_msgs/PoseWithCovariance" in text
     assert "MSG: builtin_interfaces/Time" in text
+
+
+def test_remaps_read_like_ros2_bag_play() -> None:
+    from dnav_ros.nodes.bag import parse_remaps
+
+    assert parse_remaps(["/Odometry:=/odom", "/livox/lidar:=/cloud"]) == {
+        "/Odometry": "/odom", "/livox/lidar": "/cloud"}
+    for bad in ("/Odometry=/odom", ":=/odom", "/Odometry:="):
+        with pytest.raises(ValueError, match="FROM:=TO"):
+            parse_remaps([bad])

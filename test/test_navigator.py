@@ -302,6 +302,6 @@ def test_parameters_from_yaml(ros, model, tmp_path):
 def test_a_speed_cap_above_the_models_v_max_is_a_clear_start_up_error(ros, model):
     from rclpy.parameter import Parameter
 
-    with pytest.raises(ModelMismatchError, match="speed_cap=4.5 exceeds the model's max_speed"):
+    with pytest.raises(ModelMismatchError, match=r"speed_cap=4\.5 exceeds the model's max_speed"):
         NavigatorNode(context=ros.context, parameter_overrides=[
             Parameter("model", value=model), Parameter("speed_cap", value=4.5)])

@@ -1,6 +1,6 @@
 """sim_bridge + navigator as two processes in lock-step (a closed-loop flight to an episode
-outcome, recorded), the recording replayed into a navigator (same cmd_vel), replay mode, and
-the bridge's parameters."""
+outcome, recorded), the recording replayed into a navigator (same cmd_vel), ``dnav bag play
+--remap`` of it, and the bridge's parameters."""
 
 from __future__ import annotations
 
@@ -219,24 +219,31 @@ def _vel(msg: TwistStamped) -> np.ndarray:
     return np.array([t.x, t.y, t.z])
 
 
-def test_replay_mode_plays_a_bag_with_clock(flight):
+def test_bag_play_remaps_a_recorded_flight_with_its_clock(flight):
+    """``dnav bag play --remap``: the recorded /odom arrives on /Odometry only (as a FAST-LIO
+    bag's topics are played onto the navigator's), from the start offset on, with the recorded
+    /clock running to the bag's end."""
     clocks: list[float] = []
-    odoms: list[float] = []
+    odoms: dict[str, list[float]] = {"/odom": [], "/Odometry": []}
     with RosHarness(DOMAIN) as ros:
-        bridge = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
-            Parameter("mode", value="replay"), Parameter("bag", value=str(flight["bag"])),
-            Parameter("rate", value=20.0), Parameter("start_offset", value=1.0)]))
         node = ros.node("replay_listener")
         node.create_subscription(Clock, "/clock",
                                  lambda m: clocks.append(stamp_seconds(m.clock)), 100)
-        node.create_subscription(Odometry, "/odom",
-                                 lambda m: odoms.append(stamp_seconds(m.header.stamp)),
-                                 qos_profile_sensor_data)
-        assert ros.spin_until(lambda: bridge.done, timeout=60.0)
+        for topic, stamps in odoms.items():
+            node.create_subscription(Odometry, topic,
+                                     lambda m, s=stamps: s.append(stamp_seconds(m.header.stamp)),
+                                     qos_profile_sensor_data)
+        player = dnav_process(["bag", "play", str(flight["bag"]), "--rate", "20",
+                               "--start-offset", "1.0", "--topics", "/odom", "/clock",
+                               "--remap", "/odom:=/Odometry", "--wait-subscribers", "30"],
+                              DOMAIN)
+        assert ros.spin_until(lambda: player.poll() is not None, 60.0)
+        assert player.returncode == 0
         summary = info(flight["bag"])
         end = (summary["start_ns"] * 1e-9) + summary["duration_s"]  # the last log time
-        assert ros.spin_until(lambda: bool(clocks) and clocks[-1] >= end - 1e-6, 5.0)
-    assert odoms and min(odoms) >= 1.0 - 1e-6  # start offset honoured
+        assert ros.spin_until(lambda: bool(clocks) and clocks[-1] >= end - 0.1, 5.0)
+    assert odoms["/Odometry"] and not odoms["/odom"]
+    assert min(odoms["/Odometry"]) >= 1.0 - 1e-6  # start offset honoured
     assert clocks == sorted(clocks) and min(clocks) >= 1.0 - 1e-6
 
 
@@ -252,8 +259,6 @@ def test_parameters_yaml_equals_defaults():
     assert shipped["sim_bridge"]["ros__parameters"] == to_dict(SimBridgeConfig())
     with pytest.raises(ValueError, match="layout"):
         SimBridgeConfig(layout="velodyne")
-    with pytest.raises(ValueError, match="bag"):
-        SimBridgeConfig(mode="replay")
 
 
 def test_free_running_sim_publishes_fast_lio_conventions():

@@ -15,7 +15,7 @@ import json
 import re
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -336,13 +336,27 @@ def read_messages(bag: str | Path, topics: Sequence[str] | None = None
             yield channel.topic, schema.name, message.data, message.log_time
 
 
+def parse_remaps(pairs: Sequence[str]) -> dict[str, str]:
+    """``FROM:=TO`` topic remappings (as ``ros2 bag play --remap`` takes them) -> a dict."""
+    remap = {}
+    for pair in pairs:
+        source, sep, target = pair.partition(":=")
+        if not sep or not source or not target:
+            raise ValueError(f"remap {pair!r}: expected FROM:=TO, e.g. /Odometry:=/odom")
+        remap[source] = target
+    return remap
+
+
 class BagPlayer:
     """Publishes a bag's messages at their recorded timing through ``node``; the caller calls
-    :meth:`publish_due` often (a loop or a timer) with a monotonic clock."""
+    :meth:`publish_due` often (a loop or a timer) with a monotonic clock. ``topics`` selects
+    recorded topics; ``remap`` publishes a recorded topic under another name (a FAST-LIO bag's
+    ``/Odometry`` and ``/livox/lidar`` onto the navigator's ``odom`` and ``cloud``)."""
 
     def __init__(self, node: Any, bag: str | Path, rate: float = 1.0, loop: bool = False,
                  start_offset: float = 0.0, clock: bool = True,
-                 topics: Sequence[str] | None = None) -> None:
+                 topics: Sequence[str] | None = None,
+                 remap: Mapping[str, str] | None = None) -> None:
         from rosgraph_msgs.msg import Clock
 
         if rate <= 0:
@@ -359,7 +373,7 @@ class BagPlayer:
             profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles", "[]")) or []
             msg_type = message_class(summary.schemas[ch.schema_id].name)
             self.publishers[ch.topic] = node.create_publisher(
-                msg_type, ch.topic, qos_from_dicts(profiles)
+                msg_type, (remap or {}).get(ch.topic, ch.topic), qos_from_dicts(profiles)
             )
         # A bag that recorded /clock (a simulated flight) plays that clock; otherwise /clock is
         # generated from the log times.
@@ -414,7 +428,8 @@ class BagPlayer:
 
 def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: float = 0.0,
          clock: bool = True, topics: Sequence[str] | None = None,
-         wait_subscribers: float = 0.0) -> dict[str, Any]:
+         wait_subscribers: float = 0.0, remap: Mapping[str, str] | None = None
+         ) -> dict[str, Any]:
     import rclpy
     from rclpy.duration import Duration
 
@@ -425,7 +440,7 @@ def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: f
     rclpy.init(context=context)
     node = rclpy.create_node("dnav_bag_play", context=context)
     try:
-        player = BagPlayer(node, bag, rate, loop, start_offset, clock, topics)
+        player = BagPlayer(node, bag, rate, loop, start_offset, clock, topics, remap)
         deadline = time.monotonic() + wait_subscribers
         while time.monotonic() < deadline and any(
             p.get_subscription_count() == 0 for p in player.publishers.values()

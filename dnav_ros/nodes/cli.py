@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     play.add_argument("--topics", nargs="*", default=None, help="only these topics")
     play.add_argument("--wait-subscribers", type=float, default=0.0,
                       help="s to wait for a subscriber on every topic before starting")
+    play.add_argument("--remap", "-m", nargs="+", default=[], metavar="FROM:=TO",
+                      help="publish recorded topic FROM as TO (like ros2 bag play), e.g. "
+                      "/Odometry:=/odom /livox/lidar:=/cloud")
     play.set_defaults(func=_bag_play)
     info = bag_sub.add_parser("info", help="topics, types, counts and duration of a bag")
     info.add_argument("bag")
@@ -91,11 +94,15 @@ def _bag_record(args: argparse.Namespace) -> int:
 
 
 def _bag_play(args: argparse.Namespace) -> int:
-    from dnav_ros.nodes.bag import play
+    from dnav_ros.nodes.bag import parse_remaps, play
 
+    try:
+        remap = parse_remaps(args.remap)
+    except ValueError as exc:
+        raise SystemExit(f"dnav bag play: {exc}") from None
     summary = play(args.bag, rate=args.rate, loop=args.loop, start_offset=args.start_offset,
                    clock=not args.no_clock, topics=args.topics,
-                   wait_subscribers=args.wait_subscribers)
+                   wait_subscribers=args.wait_subscribers, remap=remap)
     print(json.dumps(summary))
     return 0
 

@@ -1,6 +1,6 @@
-"""ROS 2 node ``sim_bridge``: the simulator as a vehicle (``sim``) or a bag player (``replay``).
+"""ROS 2 node ``sim_bridge``: the simulator as a vehicle.
 
-mode ``sim`` runs :class:`dnav_ros.sim.env.NavEnv` for one environment and publishes what a real
+It runs :class:`dnav_ros.sim.env.NavEnv` for one environment and publishes what a real
 vehicle with a Livox Mid-360 and FAST-LIO would: ``cloud`` (body frame, layout parameter),
 ``odom`` (frames camera_init/body, pose only, zero twist), ``goal`` or ``waypoints``, ``/clock``,
 ``~/obstacles`` (ground-truth MarkerArray) and ``~/episode`` (JSON at each episode end). It
@@ -8,8 +8,7 @@ flies the ``cmd_vel`` it receives (ENU, m/s). With ``lock_step`` the simulation 
 when the command for the current tick (header stamp >= the tick's time) has arrived, so a
 closed loop is deterministic and runs as fast as the two processes allow.
 
-mode ``replay`` plays a rosbag2 MCAP folder on its recorded topics at its recorded timing
-(``rate``, ``loop``, ``start_offset``) and publishes ``/clock`` from the bag's time.
+Recorded flights are replayed by ``dnav bag play`` (with ``/clock`` and ``--remap``), not here.
 """
 
 from __future__ import annotations
@@ -34,13 +33,11 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dnav_ros.config import documented
-from dnav_ros.nodes.bag import BagPlayer
 from dnav_ros.nodes.entry import run_node, spin
 from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
 
-MODES = ("sim", "replay")
 RESEND_AFTER = 1.0  # s (wall) of lock-step silence before the tick's odometry is sent again
 # s of simulated time inserted between episodes: longer than any navigator's stale_timeout, so
 # its velocity estimate and scan history restart instead of differencing across the teleport.
@@ -53,42 +50,36 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 class SimBridgeConfig:
     """Parameters of the sim_bridge node (``config/sim_bridge.yaml`` repeats these defaults)."""
 
-    mode: str = documented("sim", "'sim': run the simulator; 'replay': play a rosbag2 MCAP folder")
     scenario: str = documented(
-        "empty", "sim: preset name (config/scenarios) or a scenario YAML path"
+        "empty", "preset name (config/scenarios) or a scenario YAML path"
     )
-    seed: int = documented(0, "sim: world and sensor seed (same seed + lock_step: same flight)")
-    layout: str = documented("xyz", "sim: cloud layout: xyz, livox (packed 26 B) or fastlio (48 B)")
+    seed: int = documented(0, "world and sensor seed (same seed + lock_step: same flight)")
+    layout: str = documented("xyz", "cloud layout: xyz, livox (packed 26 B) or fastlio (48 B)")
     lock_step: bool = documented(
-        True, "sim: advance only when the command for the current tick has arrived")
+        True, "advance only when the command for the current tick has arrived")
     lock_step_timeout: float = documented(
-        5.0, "s (wall), sim lock-step: fly zero velocity for a tick whose command never came")
+        5.0, "s (wall), lock-step: fly zero velocity for a tick whose command never came")
     cmd_timeout: float = documented(
-        0.5, "s (sim), free-running sim: an older command is replaced by zero velocity")
+        0.5, "s (sim), free-running: an older command is replaced by zero velocity")
     min_subscribers: int = documented(
-        1, "start once this many subscribers listen: sim lock-step to odom and cloud (e.g. 2: "
-        "the navigator and a recorder); replay to at least one played topic (0: at once)")
-    horizon: int = documented(0, "sim: steps per episode, 0: the scenario's")
-    episodes: int = documented(1, "sim: episodes to fly before stopping, 0: forever")
-    exit_on_done: bool = documented(True, "sim: shut the node down after the last episode")
+        1, "lock-step: start once this many subscribers listen to odom and cloud (e.g. 2: the "
+        "navigator and a recorder)")
+    horizon: int = documented(0, "steps per episode, 0: the scenario's")
+    episodes: int = documented(1, "episodes to fly before stopping, 0: forever")
+    exit_on_done: bool = documented(True, "shut the node down after the last episode")
     odom_frame: str = documented("camera_init", "frame of odom, goal, markers (FAST-LIO's world)")
     body_frame: str = documented("body", "odom child frame and cloud frame (FAST-LIO's body)")
     marker_period: float = documented(1.0, "s (sim), period of the ~/obstacles markers")
     trajectory_out: str = documented(
-        "", "sim: write the trajectory and world of each finished episode to this .npz")
-    bag: str = documented("", "replay: rosbag2 folder (or .mcap file)")
-    rate: float = documented(1.0, "speed factor: replay, and the free-running (not lock-step) sim")
-    loop: bool = documented(False, "replay: start again at the end")
-    start_offset: float = documented(0.0, "s into the bag, replay")
+        "", "write the trajectory and world of each finished episode to this .npz")
+    rate: float = documented(1.0, "speed factor of the free-running (not lock-step) simulation")
 
     def __post_init__(self) -> None:
         checks = {
-            "mode": self.mode in MODES,
             "layout": self.layout in LAYOUTS,
             "rate": self.rate > 0,
             "horizon": self.horizon >= 0,
             "episodes": self.episodes >= 0,
-            "bag": self.mode != "replay" or bool(self.bag),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -109,29 +100,8 @@ class SimBridgeNode(Node):
         super().__init__("sim_bridge", **kwargs)
         self.cfg = declare_config(self, SimBridgeConfig)
         self.done = False
-        if self.cfg.mode == "replay":
-            self.player = BagPlayer(self, self.cfg.bag, self.cfg.rate, self.cfg.loop,
-                                    self.cfg.start_offset)
-            self.started = False
-            self.create_timer(0.002, self._replay)
-            self.get_logger().info(f"sim_bridge: replaying {self.cfg.bag} at x{self.cfg.rate}")
-            return
         self._start_sim()
 
-    # -------------------------------------------------------------------------- replay
-    def _replay(self) -> None:
-        if not self.started:
-            if max(p.get_subscription_count() for p in self.player.publishers.values()) < (
-                self.cfg.min_subscribers
-            ):
-                return
-            self.started = True
-            self.player.restart()  # the recorded timing counts from now
-        if not self.done and not self.player.publish_due():
-            self.done = True
-            self.get_logger().info(f"replay finished: {self.player.published} messages")
-
-    # ----------------------------------------------------------------------------- sim
     def _start_sim(self) -> None:
         from dnav_ros.sim.config import load_scenario
         from dnav_ros.sim.env import NavEnv
@@ -367,7 +337,7 @@ class SimBridgeNode(Node):
 
 def _spin_until_done(node: SimBridgeNode) -> None:
     spin(node, until=lambda: node.done and node.cfg.exit_on_done)
-    if node.done and node.cfg.mode == "sim" and node.context.ok():
+    if node.done and node.context.ok():
         # Let late subscribers fetch the latched ~/episode before the process goes away.
         deadline = time.monotonic() + 1.0
         spin(node, until=lambda: time.monotonic() >= deadline)
