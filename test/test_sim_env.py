@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import RewardConfig, SimConfig, WorldConfig, load_scenario
 from dnav_ros.sim.env import NavEnv, StepResult, toward_target
@@ -336,3 +337,17 @@ def test_culled_scans_give_exactly_the_full_range_observations(scenario: str) ->
         assert torch.equal(results[0].done, results[1].done)
         far_dropped += int(envs[0].lidar.valid.sum() - envs[1].lidar.valid.sum())
     assert far_dropped > 0  # the culled scans did miss far returns
+
+
+def test_perception_comes_from_the_simulator_or_is_refused() -> None:
+    """v_max and the field of view are set once, by the vehicle and the LiDAR; a perception
+    configuration (a model's sidecar) that disagrees stops the env at construction."""
+    sim = load_scenario("medium_dynamic")
+    replace = dataclasses.replace
+    lidar = replace(sim.lidar, elevation_min_deg=-15.0, elevation_max_deg=15.0)
+    narrow = replace(sim, lidar=lidar, vehicle=replace(sim.vehicle, max_speed=2.0))
+    pcfg = narrow.perception()
+    assert (pcfg.max_speed, pcfg.elevation_min_deg, pcfg.elevation_max_deg) == (2.0, -15.0, 15.0)
+    assert NavEnv(narrow, batch_size=1, seed=0, device="cpu").pcfg == pcfg
+    with pytest.raises(ValueError, match=r"max_speed 3\.0 \(simulator: 2\.0\).*elevation_min_deg"):
+        NavEnv(narrow, PerceptionConfig(), batch_size=1, seed=0, device="cpu")

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dnav_ros.config import load_yaml
+from dnav_ros.perception.config import PerceptionConfig
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,28 @@ class SimConfig:
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"scan_rate_hz {self.lidar.scan_rate_hz} must divide 1/dt")
         return round(ratio)
+
+    def perception(self, **overrides: object) -> PerceptionConfig:
+        """The perception configuration for this simulator: the action scale from the vehicle's
+        v_max and the field of view from the LiDAR, so they are set once, here."""
+        return PerceptionConfig(**{
+            "max_speed": self.vehicle.max_speed,
+            "elevation_min_deg": self.lidar.elevation_min_deg,
+            "elevation_max_deg": self.lidar.elevation_max_deg,
+            **overrides,
+        })
+
+    def check_perception(self, pcfg: PerceptionConfig) -> None:
+        """Refuse a perception configuration (a model's sidecar) that disagrees with this
+        simulator's vehicle or LiDAR, naming each value: a policy acts in units of its v_max, and
+        its depth grid spans the field of view it was trained on."""
+        wanted = self.perception()
+        bad = [f"{name} {getattr(pcfg, name)} (simulator: {getattr(wanted, name)})"
+               for name in ("max_speed", "elevation_min_deg", "elevation_max_deg")
+               if getattr(pcfg, name) != getattr(wanted, name)]
+        if bad:
+            raise ValueError(f"perception disagrees with scenario {self.name!r}: "
+                             + ", ".join(bad))
 
 
 PRESETS = (

@@ -83,9 +83,8 @@ class NavEnv:
         scan stagger follow the global index, the batch's other random streams are its own
         (:func:`~dnav_ros.sim.world.batch_seed`)."""
         self.cfg = cfg
-        self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
-        if self.pcfg.max_speed != cfg.vehicle.max_speed:
-            raise ValueError("perception max_speed (action scale) must equal the vehicle's v_max")
+        self.pcfg = perception or cfg.perception()
+        cfg.check_perception(self.pcfg)
         self.batch_size = b = batch_size
         self.device = torch.device(device) if device is not None else default_device()
         self.seed = seed

@@ -179,7 +179,8 @@ class ParallelNavEnv:
         if not 1 <= workers <= batch_size:
             raise ValueError(f"workers must be in 1..batch_size ({batch_size}), not {workers}")
         self.cfg = cfg
-        self.pcfg = perception or PerceptionConfig(max_speed=cfg.vehicle.max_speed)
+        self.pcfg = perception or cfg.perception()
+        cfg.check_perception(self.pcfg)
         self.batch_size = batch_size
         self.seed = seed
         self.device = torch.device("cpu")

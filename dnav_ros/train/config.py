@@ -12,7 +12,8 @@ STAGE_SCENARIO = {"base": "medium_dynamic", "mission": "ring_crossing", "imitate
 
 @dataclass(frozen=True)
 class TrainConfig:
-    stage: str = "base"  # Sec. III.F: "base" (R_base) or "mission" (R_func, way-goal active);
+    stage: str = "base"  # Sec. III.F: "base" (medium_dynamic, R_base) or "mission" (ring_crossing,
+    # whose YAML sets R_func and the way-goal targets);
     # "imitate": DAgger (of the PPO settings below it uses rollouts, the fit period, and
     # grad_norm_clip; it simulates in its own process, sim_workers does not apply)
     # Empty: the stage's scenario (medium_dynamic / ring_crossing). The imitate stage also takes

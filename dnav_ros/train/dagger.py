@@ -154,7 +154,7 @@ def imitate(
     if source is not None:
         network, pcfg, ncfg, extra = load_checkpoint(source)
     sim = training_scenario(tcfg, tcfg.scenario_names[0])
-    pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
+    pcfg = pcfg or sim.perception()
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
     optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)

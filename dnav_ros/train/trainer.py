@@ -167,12 +167,9 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
 
 def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
     """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario (or
-    ``name``, one of a mixture's), with the mission stage's rewards and targets, and roofs drawn
-    with ``tcfg.ceiling_probability``."""
+    ``name``, one of a mixture's) as its YAML defines it -- ring_crossing's turns on the way-goal
+    targets and R_cross (eq. 14) -- with roofs drawn with ``tcfg.ceiling_probability``."""
     sim = load_scenario(name or tcfg.scenario_name)
-    if tcfg.stage == "mission":
-        # Eq. 14: R_func = R_base + R_cross, R_g only after the crossing; way-goal targets on.
-        sim = replace(sim, way_goal=True, reward=replace(sim.reward, crossing=True))
     return replace(sim, world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability))
 
 
@@ -184,7 +181,7 @@ def build(
     device: str | None = None,
 ) -> tuple[DNavPPO, SkrlNavEnv, SequentialTrainerCfg, PerceptionConfig, NetworkConfig]:
     sim = training_scenario(tcfg)
-    pcfg = pcfg or PerceptionConfig(max_speed=sim.vehicle.max_speed)
+    pcfg = pcfg or sim.perception()
     ncfg = ncfg or NetworkConfig()
     # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
     # simulates its own worlds. (Written to skrl's documented scheme; no GPU was available to
