@@ -34,14 +34,13 @@ import numba as nb
 import numpy as np
 
 from dnav_ros.expert.route import field_at
-from dnav_ros.perception.kernels import launch
+from dnav_ros.jit import JIT, launch
 from dnav_ros.sim.kernels import footprint, sdf, z_extent
 
-_JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 _ROW = 8  # widest primitive row (box)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _add(kind, rows, i, vx, vy, vz, rate, px, py, radius, n, vis_kind, vis_rows, vis_motion):
     """Append primitive ``i`` of ``rows`` to the visible list when its footprint is near."""
     cx, cy, rxy = footprint(kind, rows, i)
@@ -56,7 +55,7 @@ def _add(kind, rows, i, vx, vy, vz, rate, px, py, radius, n, vis_kind, vis_rows,
     return n + 1
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _gather(b, boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, mover_target,
             mover_speed, rot_rate, ball_velocity, px, py, radius, vis_kind, vis_rows,
             vis_motion):
@@ -88,7 +87,7 @@ def _gather(b, boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, m
     return n
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _mover_velocity(rows, i, target, speed, m):
     """Ground-truth velocity of linear mover m (row i): its speed toward its current target."""
     dx, dy = target[m, 0] - rows[i, 0], target[m, 1] - rows[i, 1]
@@ -98,7 +97,7 @@ def _mover_velocity(rows, i, target, speed, m):
     return speed[m] * dx / dist, speed[m] * dy / dist
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _predict(n, k_checks, check_s, growth, vis_kind, vis_rows, vis_motion, pred, pred_xy,
              vis_rxy, vis_growth):
     """Rows of the visible obstacles at t_k = (k + 1) check_s, their footprint centres, and
@@ -128,7 +127,7 @@ def _predict(n, k_checks, check_s, growth, vis_kind, vis_rows, vis_motion, pred,
             pred_xy[k, i, 0], pred_xy[k, i, 1] = cx + vx * t, cy + vy * t
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, max_speed,
              max_accel,
              target, axis, axis_weight, field, cell, n, vis_kind, vis_growth, pred, pred_xy,
@@ -191,7 +190,7 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
     return togo, barrier * check_s, worst
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields, cell,
                ceilings, previous,
                boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, mover_target,
@@ -277,7 +276,7 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
         out_cost[b], out_worst[b] = best_cost, best_worst
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **JIT)
 def _plan_parallel(chunks, positions, velocities, tau, targets, axes, active, fields, cell,
                    ceilings, previous, boxes, cylinders, spheres, capsules, lin_box, lin_cyl,
                    rot_box, mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,

@@ -18,11 +18,12 @@ import math
 import numba as nb
 import numpy as np
 
-_JIT = {"cache": True, "nogil": True}
+from dnav_ros.jit import EXACT
+
 _SQRT2 = math.sqrt(2.0)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _blocked(boxes, n_boxes, cylinders, n_cyl, cell, nx, ny, inflation):
     """Cells [ny, nx] whose centre lies within ``inflation`` of a static footprint."""
     out = np.zeros((ny, nx), np.bool_)
@@ -52,7 +53,7 @@ def _blocked(boxes, n_boxes, cylinders, n_cyl, cell, nx, ny, inflation):
     return out
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def cost_to_go(boxes, n_boxes, cylinders, n_cyl, target_x, target_y, cell, nx, ny, inflation,
                blocked_cost, out):
     """Dijkstra from the target's cell over the grid into ``out`` [ny, nx] (metres)."""
@@ -84,7 +85,7 @@ def cost_to_go(boxes, n_boxes, cylinders, n_cyl, target_x, target_y, cell, nx, n
                     heapq.heappush(heap, (d + step, y * nx + x))
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def field_at(field, cell, x, y):
     """Bilinear interpolation of a [ny, nx] field at (x, y), clamped to the grid."""
     ny, nx = field.shape

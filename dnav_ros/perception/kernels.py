@@ -18,26 +18,16 @@ differ for a point within ~1e-6 rad of a cell edge, and only there.
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Callable
 
 import numba as nb
 import numpy as np
 import torch
 from torch import Tensor
 
+from dnav_ros.jit import INLINE, JIT, launch
 from dnav_ros.perception.config import PerceptionConfig
 
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
-    # kernels and tensor ops alternate, as they do every tick. The workqueue layer's threads
-    # sleep between launches. Must be set before the first parallel launch.
-    nb.config.THREADING_LAYER = "workqueue"
-
-# fastmath without "nnan"/"ninf": inf marks empty sample slots and bins already taken.
-JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
 EDGE_TOLERANCE = 1e-6  # rad: about float32 resolution; see _cells_frame
-_PARALLEL_FRAMES = 8  # below this many items a parallel launch costs more than it saves
 
 
 def wanted(points: Tensor, compiled: bool | None) -> bool:
@@ -177,21 +167,6 @@ def _counts(points: Tensor, counts: Tensor | None) -> np.ndarray:
     if counts is None:
         return np.full((b, t), n, np.int64)
     return np.minimum(counts.numpy(), n)
-
-
-def launch(
-    serial_kernel: Callable[..., None], parallel_kernel: Callable[..., None], items: int,
-    args: tuple,
-) -> None:
-    """Run ``serial_kernel(lo, hi, *args)`` over items 0 .. items - 1 (frames, envs) in the
-    calling thread for small batches (the onboard B = 1) or a single numba thread (each
-    simulator worker), else ``parallel_kernel(chunks, *args)``: one chunk of items per thread.
-    The serial call also skips the parallel launch's code path, measurably slower even on one
-    thread."""
-    if items < _PARALLEL_FRAMES or nb.get_num_threads() == 1:
-        serial_kernel(0, items, *args)
-    else:
-        parallel_kernel(min(nb.get_num_threads(), items), *args)
 
 
 def grid(
@@ -546,7 +521,7 @@ def scan_depth(
     return torch.from_numpy(depth[:, : h * w].reshape(b, h, w))
 
 
-@nb.njit(inline="always", **JIT)
+@nb.njit(**INLINE)
 def _unit_clamp(a):
     """Clamp to [-1, 1] keeping NaN a NaN (as torch.clamp), so a broken policy output still
     reads as non-finite downstream."""

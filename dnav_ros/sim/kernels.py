@@ -21,31 +21,19 @@ interval. ``n_sectors = 1`` disables the angular culling (the reference used in 
 from __future__ import annotations
 
 import math
-import os
 
 import numba as nb
 import numpy as np
 
-from dnav_ros.perception.kernels import launch
+from dnav_ros.jit import EXACT, INLINE, JIT, launch
 from dnav_ros.sim.layout import mover_targets
-
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # numba's OpenMP pool and torch's (a separate libgomp) spin-wait against each other when
-    # kernels and tensor ops alternate, as they do every tick: the test suite ran 5x slower.
-    # The workqueue layer's threads sleep between launches. Must be set before the first one.
-    nb.config.THREADING_LAYER = "workqueue"
 
 BOX_COLS, CYL_COLS, SPH_COLS, CAP_COLS = 8, 5, 4, 7
 _EPS = 1e-9
 _TWO_PI = 2.0 * math.pi
-# fastmath without "ninf" (nor "nnan"): the kernels use inf as "no hit" and "no ceiling".
-_JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}}
-# The per-ray and per-primitive helpers are inlined into the kernels at numba's IR level, not left
-# to LLVM: the same casts, 7 % faster (measured on the 256-env medium_dynamic scan).
-_HELPER = {"inline": "always", **_JIT}
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _slab(o, d, h, tnear, tfar):
     """Clip the interval (tnear, tfar) to the slab |o + t d| <= h; empty -> tnear > tfar."""
     if abs(d) < _EPS:
@@ -56,7 +44,7 @@ def _slab(o, d, h, tnear, tfar):
     return max(tnear, t1), min(tfar, t2)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _entry(tnear, tfar):
     """First positive t of a convex interval (the exit point when the origin is inside)."""
     if tnear > tfar or tfar <= _EPS:
@@ -64,7 +52,7 @@ def _entry(tnear, tfar):
     return tnear if tnear > _EPS else tfar
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def ray_box(ox, oy, oz, dx, dy, dz, rows, i):
     """First t > 0 where the ray meets a yawed box (slab test in the box frame); inf if none."""
     c, s = rows[i, 6], rows[i, 7]
@@ -75,7 +63,7 @@ def ray_box(ox, oy, oz, dx, dy, dz, rows, i):
     return _entry(tnear, tfar)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i):
     """Vertical capped cylinder = infinite cylinder intersected with the slab z0 <= z <= z1."""
     px, py = ox - rows[i, 0], oy - rows[i, 1]
@@ -98,7 +86,7 @@ def ray_cylinder(ox, oy, oz, dx, dy, dz, rows, i):
     return _entry(tnear, tfar)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _sphere_t(px, py, pz, dx, dy, dz, r):
     """Unit-direction ray from p (relative to the centre) against a sphere of radius r."""
     b = px * dx + py * dy + pz * dz
@@ -109,13 +97,13 @@ def _sphere_t(px, py, pz, dx, dy, dz, r):
     return _entry(-b - sq, -b + sq)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def ray_sphere(ox, oy, oz, dx, dy, dz, rows, i):
     """Unit-direction ray against a sphere."""
     return _sphere_t(ox - rows[i, 0], oy - rows[i, 1], oz - rows[i, 2], dx, dy, dz, rows[i, 3])
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def ray_capsule(ox, oy, oz, dx, dy, dz, rows, i):
     """Unit-direction ray against a capsule (a thin wire): the swept cylinder, then the end caps."""
     bax, bay, baz = rows[i, 3] - rows[i, 0], rows[i, 4] - rows[i, 1], rows[i, 5] - rows[i, 2]
@@ -144,7 +132,7 @@ def ray_capsule(ox, oy, oz, dx, dy, dz, rows, i):
     )
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def footprint(kind, rows, i):
     """(cx, cy, r_xy): a horizontal circle containing the primitive's footprint."""
     if kind == 0:
@@ -157,7 +145,7 @@ def footprint(kind, rows, i):
     return rows[i, 0] + hx, rows[i, 1] + hy, math.sqrt(hx * hx + hy * hy) + rows[i, 6]
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def z_extent(kind, rows, i):
     """(z_min, z_max) of a primitive."""
     if kind == 0:
@@ -169,7 +157,7 @@ def z_extent(kind, rows, i):
     return min(rows[i, 2], rows[i, 5]) - rows[i, 6], max(rows[i, 2], rows[i, 5]) + rows[i, 6]
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _hit(kind, ox, oy, oz, dx, dy, dz, rows, i):
     if kind == 0:
         return ray_box(ox, oy, oz, dx, dy, dz, rows, i)
@@ -180,7 +168,7 @@ def _hit(kind, ox, oy, oz, dx, dy, dz, rows, i):
     return ray_capsule(ox, oy, oz, dx, dy, dz, rows, i)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _splitmix(x):
     """Counter-based hash: noise that depends only on (seed, tick, env, ray), not on threads."""
     x = x + np.uint64(0x9E3779B97F4A7C15)
@@ -189,7 +177,7 @@ def _splitmix(x):
     return x ^ (x >> np.uint64(31))
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def fast_atan2(y, x):
     """atan2 to within 1e-5 rad, a few times cheaper than libm's on this CPU (one per ray).
     Branch-free (selects only; atan2(0, 0) = 0), so a loop over rays vectorises."""
@@ -205,7 +193,7 @@ def fast_atan2(y, x):
 _ATAN_MARGIN = 1e-4  # rad added to each culling interval: covers fast_atan2's error
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _cull(arrays, counts, b, ox, oy, max_range, n_sectors):
     """Range + azimuth culling for one env: the obstacles that can return a point, as one
     candidate list per azimuth sector (CSR: sector s is rows start[s] .. start[s + 1] - 1),
@@ -269,7 +257,7 @@ def _cull(arrays, counts, b, ox, oy, max_range, n_sectors):
     return start, m_kind, m_near, m_far, m_zlo, m_zhi, m_circle, m_rows
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _ray_geometry(rot, dirs_body, oz, ceiling, max_range, n_sectors, ray_d, ray_t, ray_horiz,
                   ray_sector):
     """World directions, floor/ceiling range (capped at max_range; an inf ceiling is never
@@ -294,7 +282,7 @@ def _ray_geometry(rot, dirs_body, oz, ceiling, max_range, n_sectors, ray_d, ray_
         ray_sector[i] = min(max(s, 0), n_sectors - 1)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _walk(order, ox, oy, oz, culled, ray_d, ray_t, ray_horiz, ray_sector, ray_hit):
     """Obstacle hits: each ray (in cast order) walks its sector's candidates front to back and
     stops once their nearest distance exceeds the horizontal reach of its best hit so far."""
@@ -325,7 +313,7 @@ def _walk(order, ox, oy, oz, culled, ray_d, ray_t, ray_horiz, ray_sector, ray_hi
             ray_t[i], ray_hit[i] = t, True
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, first, points,
              valid):
     """Range noise along the ray (approximately Gaussian: a sum of three uniforms from one
@@ -350,7 +338,7 @@ def _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, firs
         points[i, 2] = dirs_body[2, i] * ray_t[i]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceilings, min_range,
               max_range, noise_std, dropout, key, n_sectors, out_points, out_valid, ray_d,
               ray_t, ray_horiz, ray_sector, ray_hit):
@@ -367,7 +355,7 @@ def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceilings,
              out_points[b], out_valid[b])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
                spheres, capsules, ceilings, min_range, max_range, noise_std, dropout, key,
                n_sectors, out_points, out_valid):
@@ -386,7 +374,7 @@ def _cast_envs(lo, hi, origins, rotations, dirs_body, order, scan_mask, boxes, c
                       out_valid, ray_d, ray_t, ray_horiz, ray_sector, ray_hit)
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **JIT)
 def _cast_parallel(chunks, origins, rotations, dirs_body, order, scan_mask, boxes, cylinders,
                    spheres, capsules, ceilings, min_range, max_range, noise_std, dropout, key,
                    n_sectors, out_points, out_valid):
@@ -447,7 +435,7 @@ def cast_scans(
         out_valid))
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def sdf(kind, px, py, pz, rows, i):
     """Signed distance from a point to a primitive's surface (negative inside)."""
     if kind == 0:
@@ -474,7 +462,7 @@ def sdf(kind, px, py, pz, rows, i):
     return math.sqrt(ex * ex + ey * ey + ez * ez) - rows[i, 6]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, ceilings, out):
     arrays = (boxes, cylinders, spheres, capsules)
     for b in range(lo, hi):
@@ -490,7 +478,7 @@ def _surface_distances(lo, hi, positions, boxes, cylinders, spheres, capsules, c
         out[b] = best
 
 
-@nb.njit(parallel=True, **_JIT)
+@nb.njit(parallel=True, **JIT)
 def _surface_parallel(chunks, positions, boxes, cylinders, spheres, capsules, ceilings, out):
     n = positions.shape[0]
     for c in nb.prange(chunks):
@@ -516,7 +504,7 @@ def surface_distance(
            (positions, boxes, cylinders, spheres, capsules, ceilings, out))
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(**EXACT)
 def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
     """Rows first .. first + count - 1 of env b are movers offset .. offset + count - 1."""
     for j in range(count):
@@ -533,7 +521,7 @@ def _move_rows(rows, b, first, count, target, speed, dt, offset, arrived):
             rows[b, row, 0], rows[b, row, 1] = px + dx * f, py + dy * f
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(**EXACT)
 def move_obstacles(rng, dt, boxes, lin_box_start, cylinders, lin_cyl_start, rot_box_start,
                    mover_anchor, mover_target, mover_speed, mover_timer, speed_range, resample_s,
                    target_box, size, rot_yaw, rot_rate):
@@ -595,13 +583,13 @@ def move_obstacles(rng, dt, boxes, lin_box_start, cylinders, lin_cyl_start, rot_
 _PI32, _TWO_PI32 = np.float32(math.pi), np.float32(2.0 * math.pi)
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _wrap(a):
     """wrap_angle: (a + pi) mod 2 pi - pi, the divisor's sign (torch.remainder's)."""
     return (a + _PI32) % _TWO_PI32 - _PI32
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def vehicle_step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, tau,
                  position, velocity, acceleration, yaw, rotation):
     """:meth:`~dnav_ros.sim.vehicle.Vehicle.step` on the CPU, float32 in place: one loop
@@ -638,7 +626,7 @@ def vehicle_step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gr
 
 # Reward terms of eqs. 9-12 on the CPU, float32, one loop each (the torch functions of
 # :mod:`dnav_ros.sim.rewards` are the reference and the CUDA path; the reward tests run both).
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def progress(velocity, position, target, near_radius, near_scale):
     out = np.empty(velocity.shape[0], np.float32)
     for b in range(velocity.shape[0]):
@@ -651,13 +639,13 @@ def progress(velocity, position, target, near_radius, near_scale):
     return out
 
 
-@nb.njit(**_HELPER)
+@nb.njit(**INLINE)
 def _distance(a, b, i):
     dx, dy, dz = a[i, 0] - b[i, 0], a[i, 1] - b[i, 1], a[i, 2] - b[i, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def smoothness(command, command_1, command_2, accel, accel_1, lambda_v, lambda_a):
     out = np.empty(command.shape[0], np.float32)
     lv, la = np.float32(lambda_v), np.float32(lambda_a)
@@ -667,7 +655,7 @@ def smoothness(command, command_1, command_2, accel, accel_1, lambda_v, lambda_a
     return out
 
 
-@nb.njit(**_JIT)
+@nb.njit(**JIT)
 def depth_terms(depth, sensing_radius, safety_buffer, collision_scale):
     """Eq. 10's R_s and eq. 11's R_c of each grid D_t [B,H,W]."""
     n_b = depth.shape[0]

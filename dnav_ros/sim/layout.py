@@ -21,10 +21,10 @@ from collections import namedtuple
 import numba as nb
 import numpy as np
 
+from dnav_ros.jit import EXACT
 from dnav_ros.sim.config import WorldConfig
 
 PARK_Z = -10.0  # a waiting ball sits below the floor: no ray reaches it, nothing collides
-_JIT = {"cache": True, "nogil": True}  # no fastmath: numpy's rounding, draw for draw
 
 # WorldConfig as numba takes it: a namedtuple of the same fields.
 LayoutParams = namedtuple("LayoutParams", [f.name for f in dataclasses.fields(WorldConfig)])
@@ -40,13 +40,13 @@ def layout_params(cfg: WorldConfig) -> LayoutParams:
     return LayoutParams(*values)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def split(n):
     """How n obstacles of a class divide into boxes and cylinders: (boxes, cylinders)."""
     return n // 2, n - n // 2
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def draw(rng, p, boxes, cylinders, spheres, capsules, start, goal, ring_centre, ring_normal,
          mover_anchor, mover_target, mover_speed, mover_timer, rot_yaw, rot_rate, ball_velocity,
          ball_travelled, ball_wait):
@@ -162,7 +162,7 @@ def draw(rng, p, boxes, cylinders, spheres, capsules, start, goal, ring_centre, 
         ball_travelled[i], ball_wait[i] = 0.0, wait[i]
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def mover_targets(rng, anchor, box, size):
     """A new target per linear mover [n,2]: uniform within +-dynamic_box of its anchor, in the
     arena."""
@@ -174,7 +174,7 @@ def mover_targets(rng, anchor, box, size):
     return out
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _on_edge(rng, size, inset, heights, edge, out):
     """A point ``edge_inset`` inside arena edge 0 (x = 0), 1 (x = max), 2 (y = 0), 3 (y = max)."""
     lx, ly = size[0], size[1]
@@ -190,7 +190,7 @@ def _on_edge(rng, size, inset, heights, edge, out):
     out[2] = rng.uniform(heights[0], heights[1])
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _start_and_goal(rng, size, inset, heights, start, goal):
     """Start on one arena edge, goal on a different one, at least half the arena apart."""
     start_edge = rng.integers(0, 4)
@@ -204,7 +204,7 @@ def _start_and_goal(rng, size, inset, heights, start, goal):
         _on_edge(rng, size, inset, heights, goal_edge, goal)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _place_rings(rng, heights, a, w, start, goal, ring_centre, ring_normal, boxes):
     """Box-ring gates across the start -> goal line, evenly spread along it: 4 bars each,
     local box x along the ring normal (depth ring_bar), y the lateral axis."""
@@ -238,7 +238,7 @@ def _place_rings(rng, heights, a, w, start, goal, ring_centre, ring_normal, boxe
             row[6], row[7] = nx, ny
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _free_xy(rng, size, n, clear, radii, footprint):
     """n uniform xy positions [n,2] whose footprint keeps ``radii`` clear of the points
     ``clear``: the ones too close are redrawn, in order, up to 64 rounds."""
@@ -267,13 +267,13 @@ def _free_xy(rng, size, n, clear, radii, footprint):
     return xy
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _box_row(row, xy, cz, half_xy, half_z, yaw):
     row[0], row[1], row[2] = xy[0], xy[1], cz
     row[3], row[4], row[5] = half_xy[0], half_xy[1], half_z
     row[6], row[7] = math.cos(yaw), math.sin(yaw)
 
 
-@nb.njit(**_JIT)
+@nb.njit(**EXACT)
 def _cylinder_row(row, xy, height, radius):
     row[0], row[1], row[2], row[3], row[4] = xy[0], xy[1], 0.0, height, radius
