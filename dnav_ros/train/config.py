@@ -38,7 +38,7 @@ class TrainConfig:
     # Eq. 13 pays 1 + R_g on every step the UAV is at the goal (the paper's episodes go on
     # there); ours end on arrival, so the learner is also paid what holding at the goal would
     # have earned, gamma (1 + R_g) / (1 - gamma). Without it hovering beside the goal at +1 a
-    # step out-earns arriving (README, Training). False: success is a plain terminal.
+    # step out-earns arriving (docs/training.md). False: success is a plain terminal.
     success_hold: bool = True
     # Vectorised steps at the start of a PPO run (counted from its first step, resumes too)
     # during which only the critic head learns, the actor (and the trunk it shares) frozen: a
