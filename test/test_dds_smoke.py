@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -62,3 +63,16 @@ def test_pointcloud2_between_two_processes():
         child.kill()
         child.wait()
         rclpy.shutdown(context=context)
+
+
+def test_bench_node_times_the_navigator_against_its_echo_floor():
+    """``dnav bench node`` in the same run: an echo node's round trip for the same cloud, then
+    the navigator's; what the navigator adds is their difference."""
+    from dnav_ros.nodes.bench import bench_node
+
+    report = bench_node(points=2000, seconds=2.0, warmup=1.0, rate=20.0, model=None,
+                        layout="livox")
+    assert report["clouds"] >= 30 and report["missed"] <= 2
+    assert 0.0 < report["floor_ms_median"] < report["latency_ms_median"]
+    assert report["latency_over_floor_ms"] == pytest.approx(
+        report["latency_ms_median"] - report["floor_ms_median"], abs=2e-3)

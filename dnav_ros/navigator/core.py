@@ -206,9 +206,21 @@ class NavigatorCore:
         self.pending = cloud  # a newer cloud replaces an older one still waiting
         return False
 
+    def _pose_at(self, stamp: float) -> Pose:
+        """The stored pose nearest in time to ``stamp``. Poses arrive in time order and a cloud
+        is matched within a pose or two of the newest: search back from it and stop once the
+        poses only get further away (all 256 would be a tenth of a millisecond every tick)."""
+        best = self.poses[-1]
+        for pose in reversed(self.poses):
+            if abs(pose.stamp - stamp) < abs(best.stamp - stamp):
+                best = pose
+            elif pose.stamp < stamp:
+                break
+        return best
+
     def _push(self, cloud: PendingCloud) -> None:
         t0 = time.perf_counter()
-        pose = min(self.poses, key=lambda p: abs(p.stamp - cloud.stamp))
+        pose = self._pose_at(cloud.stamp)
         position = torch.as_tensor(pose.position, dtype=torch.float32)
         if cloud.kind == "world":  # already levelled: only the origin moves to the UAV
             points, rotation = cloud.points - position, torch.eye(3)

@@ -5,6 +5,10 @@ receives ``cmd_vel``. Latency is cloud publish -> cmd_vel receipt, both on this 
 monotonic clock (so it includes serialisation, shared-memory transport both ways, decoding,
 the history push, perception and the policy). The navigator ticks on each cloud
 (``tick_on_cloud``), so the command that follows a cloud is the one computed from it.
+
+The same run first times an echo node in the navigator's place (:func:`echo`: it takes the same
+cloud as a PointCloud2 and answers each with a TwistStamped), the floor that rclpy and the
+transport set for a cloud of this size; ``latency_over_floor_ms`` is what the navigator adds.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import time
 
 import numpy as np
 import rclpy
+import rclpy.node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry
@@ -43,18 +48,31 @@ def bench_node(
     policy, label = open_policy(model)
     scans = [s for s, _ in zip(scan_sequence(points=points, rate_hz=rate), range(DISTINCT_SCANS),
                                strict=False)]
-    child = subprocess.Popen(
-        [sys.executable, "-m", "dnav_ros.cli", "run", "navigator", "--ros-args",
-         "-p", f"model:={policy.path}", "-p", f"rate_hz:={float(rate)}",
-         "--log-level", "error"],
-        env=dict(os.environ),
-    )
+    navigator = [sys.executable, "-m", "dnav_ros.cli", "run", "navigator", "--ros-args",
+                 "-p", f"model:={policy.path}", "-p", f"rate_hz:={float(rate)}",
+                 "--log-level", "error"]
+    floor = _run(ECHO, scans, seconds, warmup, rate, layout)
+    result = _run(navigator, scans, seconds, warmup, rate, layout)
+    return result | {
+        "floor_ms_median": floor["latency_ms_median"],
+        "floor_ms_p99": floor["latency_ms_p99"],
+        "latency_over_floor_ms": round(result["latency_ms_median"]
+                                       - floor["latency_ms_median"], 3),
+        "benchmark": "node", "points": points, "layout": layout, "model": label,
+    }
+
+
+# The echo node in a process of its own, as the navigator runs.
+ECHO = [sys.executable, "-m", "dnav_ros.nodes.bench"]
+
+
+def _run(command: list[str], scans, seconds, warmup, rate, layout) -> dict:
+    """Start ``command`` (a node on ``cloud``/``odom``/``goal`` -> ``cmd_vel``) and time it."""
+    child = subprocess.Popen(command, env=dict(os.environ))
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        return _measure(context, child, scans, seconds, warmup, rate, layout) | {
-            "benchmark": "node", "points": points, "layout": layout, "model": label,
-        }
+        return _measure(context, child, scans, seconds, warmup, rate, layout)
     finally:
         child.terminate()
         try:
@@ -145,3 +163,29 @@ def _collect(msg: DiagnosticArray, stages: dict[str, list[float]]) -> None:
         for key in STAGES:
             if values.get(key, "none") != "none":
                 stages[key].append(float(values[key]))
+
+
+def echo() -> None:
+    """The floor: subscribes to what the navigator does, and answers every cloud with a zero
+    TwistStamped at once (and once a second before the first, so the bench sees it is up)."""
+    from dnav_ros.nodes.entry import run_node
+
+    class Echo(rclpy.node.Node):
+        def __init__(self) -> None:
+            super().__init__("bench_echo")
+            self.pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
+            self.create_subscription(PointCloud2, "cloud", self._answer, qos_profile_sensor_data)
+            self.create_subscription(Odometry, "odom", lambda _m: None, qos_profile_sensor_data)
+            self.create_subscription(PoseStamped, "goal", lambda _m: None, 10)
+            self.clouds = 0
+            self.create_timer(1.0, lambda: self.clouds or self.pub.publish(TwistStamped()))
+
+        def _answer(self, msg: PointCloud2) -> None:
+            self.clouds += 1
+            self.pub.publish(TwistStamped(header=msg.header))
+
+    run_node("bench_echo", Echo)
+
+
+if __name__ == "__main__":
+    echo()
