@@ -55,6 +55,21 @@ class StepResult(NamedTuple):
     episodes: dict[str, Tensor]
 
 
+class Dones(NamedTuple):
+    """One tick's episode rules, [B] bool each (numpy: judged on the world's geometry), and the
+    ring checkpoints passed [B,R]."""
+
+    collision: np.ndarray
+    out: np.ndarray
+    reached: np.ndarray
+    crossed: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    done: np.ndarray
+    first_cp: np.ndarray
+    second_cp: np.ndarray
+
+
 def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -202,39 +217,91 @@ class NavEnv:
     def reset(self) -> Observation:
         """Start a new episode in every env and return the first observation."""
         every = np.ones(self.batch_size, bool)
-        self._reset_envs(every)
-        self._cast(every)
-        self._push(every, reset=every)
-        return self._observe()
+        self._reset_idx(every)
+        return self._get_observations(every, reset=every)
 
     def step(self, action: Tensor) -> StepResult:
-        """Apply normalised actions [B,3] for one control tick; auto-reset finished envs."""
-        cfg, world, v = self.cfg, self.world, self.vehicle
+        """Apply normalised actions [B,3] for one control tick; auto-reset finished envs.
+
+        Laid out as Isaac Lab's ``DirectRLEnv``: apply the action, judge the episode rules,
+        the reward terms, reset the finished envs, observe. The order inside matters: the
+        rewards use the target of the tick that was flown, the terminal D_t the last scan."""
         target = self.target
+        previous = self._apply_action(action)
+        dones = self._get_dones(previous)
+        terms = self._get_rewards(dones, target)
+        self.active = advance_target(
+            self.vehicle.odom_position, self.targets, self.n_targets, self.active,
+            self.pcfg.waypoint_threshold,
+        )
+        scanned = (self.steps + self.phase) % self.scan_every == 0
+        self._cast(scanned)
+        done = dones.done
+        terminal_depth = self._terminal_depth(done) if done.any() else None
+        self.speed_sum += self.vehicle.velocity.norm(dim=-1)
+        episodes = self._episode_metrics(dones)
+        finished_return = self.episode_return.clone()  # the reset below zeroes it
+        self._reset_idx(done)
+        obs = self._get_observations(scanned | done, reset=done)
+
+        done_t = self._t(done, torch.bool)
+        depth = obs.depth[:, 0]
+        if terminal_depth is not None:  # a finished episode's D_t is its last scan's
+            depth = depth.clone()
+            depth[done_t] = terminal_depth
+        terms["safety"], terms["clearance"] = rewards.depth_terms(
+            self.cfg.reward, depth, self.pcfg.sensing_radius)
+        reward = sum(terms.values())
+        if episodes:
+            episodes["return"] = finished_return[done_t] + reward[done_t]
+        self.episode_return = torch.where(done_t, 0.0, self.episode_return + reward)
+        return StepResult(
+            obs,
+            reward,
+            done_t,
+            self._t(dones.terminated, torch.bool),
+            self._t(dones.truncated, torch.bool),
+            {name: terms[name] for name in rewards.TERMS},  # one order, as the log shows them
+            episodes,
+        )
+
+    def _apply_action(self, action: Tensor) -> np.ndarray:
+        """Fly one tick: the action as a velocity command (v_max norm clamp), the vehicle's
+        step toward it facing the active target, the obstacles' motion. Returns the positions
+        before the tick (the ring crossings are judged on the segment flown)."""
+        v = self.vehicle
         command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
-        v.step(command, reference_yaw(v.odom_position, target), cfg.dt)
+        v.step(command, reference_yaw(v.odom_position, self.target), self.cfg.dt)
         self.steps += 1
         self.tick += 1
-        position = self._np(v.position)
-        world.advance(cfg.dt, position, world.goal)
+        self.world.advance(self.cfg.dt, self._np(v.position), self.world.goal)
+        return previous
 
-        # Episode rules on the true geometry.
-        collision = world.surface_distance(position) < cfg.collision_radius
+    def _get_dones(self, previous: np.ndarray) -> Dones:
+        """The episode rules on the true geometry (collision, out of the flight volume, goal,
+        horizon) and the ring checkpoints passed this tick."""
+        cfg = self.cfg
+        position = self._np(self.vehicle.position)
+        collision = self.world.surface_distance(position) < cfg.collision_radius
         size = np.asarray(cfg.world.size)
         out = ((position < 0.0) | (position > size)).any(-1)
         first_cp, second_cp = self._crossings(previous, position)
         crossed = (self.ring_stage == 2).all(-1)
-        reached = np.linalg.norm(position - world.goal, axis=-1) < cfg.success_radius
+        reached = np.linalg.norm(position - self.world.goal, axis=-1) < cfg.success_radius
         terminated = collision | out | reached
         truncated = ~terminated & (self.steps >= cfg.horizon)
-        done = terminated | truncated
+        return Dones(collision, out, reached, crossed, terminated, truncated,
+                     terminated | truncated, first_cp, second_cp)
 
-        # Reward terms that need no depth grid (before any reset touches the state).
-        rc = cfg.reward
-        goal_ok = reached & ~collision & (crossed | (not rc.crossing))
-        cross = (first_cp * rc.cross[0] + second_cp * rc.cross[1]).sum(-1) if rc.crossing else 0.0
+    def _get_rewards(self, dones: Dones, target: Tensor) -> dict[str, Tensor]:
+        """The reward terms of eqs. 9-14 that need no depth grid (safety and clearance follow
+        once D_t is known), toward ``target``, the target of the tick just flown."""
+        rc, v = self.cfg.reward, self.vehicle
+        goal_ok = dones.reached & ~dones.collision & (dones.crossed | (not rc.crossing))
+        cross = ((dones.first_cp * rc.cross[0] + dones.second_cp * rc.cross[1]).sum(-1)
+                 if rc.crossing else 0.0)
         terms = {
             "constant": torch.ones(self.batch_size, device=self.device),
             "progress": rewards.progress(rc, v.velocity, v.position, target),
@@ -246,48 +313,25 @@ class NavEnv:
                 v.acceleration,
                 self.prev_accel,
             ),
-            "out_of_bounds": self._t(out * rc.out_of_bounds),
+            "out_of_bounds": self._t(dones.out * rc.out_of_bounds),
             "goal": self._t(goal_ok * rc.goal),
             "cross": self._t(np.broadcast_to(cross, (self.batch_size,)).copy()),
         }
         self.prev_accel = v.acceleration
-        self.active = advance_target(
-            v.odom_position, self.targets, self.n_targets, self.active, self.pcfg.waypoint_threshold
-        )
+        return terms
 
-        scanned = (self.steps + self.phase) % self.scan_every == 0
-        self._cast(scanned)
-        done_t = self._t(done, torch.bool)
-        terminal_depth = self._terminal_depth(done) if done.any() else None
-        self.speed_sum += v.velocity.norm(dim=-1)
-        episodes = self._episode_metrics(done, collision, out, truncated, reached, crossed)
-        partial = sum(terms.values())  # safety and clearance are added once D_t is known
-        finished_return = self.episode_return.clone()  # the reset below zeroes it
+    def _reset_idx(self, envs: np.ndarray) -> None:
+        """New episodes for the envs in bool mask ``envs``, their first scan cast (it replaces
+        the terminal one in the history)."""
+        if envs.any():
+            self._reset_envs(envs)
+            self._cast(envs)
 
-        if done.any():
-            self._reset_envs(done)
-            self._cast(done)  # the new episode's first scan replaces the terminal one
-        self._push(scanned | done, reset=done)
-        obs = self._observe()
-        depth = obs.depth[:, 0]
-        if terminal_depth is not None:
-            depth = depth.clone()
-            depth[done_t] = terminal_depth
-        r_s = self.pcfg.sensing_radius
-        terms["safety"], terms["clearance"] = rewards.depth_terms(rc, depth, r_s)
-        reward = partial + terms["safety"] + terms["clearance"]
-        if episodes:
-            episodes["return"] = finished_return[done_t] + reward[done_t]
-        self.episode_return = torch.where(done_t, 0.0, self.episode_return + reward)
-        return StepResult(
-            obs,
-            reward,
-            done_t,
-            self._t(terminated, torch.bool),
-            self._t(truncated, torch.bool),
-            {name: terms[name] for name in rewards.TERMS},  # one order, as the log shows them
-            episodes,
-        )
+    def _get_observations(self, envs: np.ndarray, reset: np.ndarray) -> Observation:
+        """Hand the new scans of ``envs`` to perception (a fresh history where ``reset``) and
+        observe every env."""
+        self._push(envs, reset=reset)
+        return self._observe()
 
     def close(self) -> None:
         """Nothing to release (the same call stops a ParallelNavEnv's workers)."""
@@ -342,26 +386,19 @@ class NavEnv:
             self.target[index],
         )
 
-    def _episode_metrics(
-        self,
-        done: np.ndarray,
-        collision: np.ndarray,
-        out: np.ndarray,
-        truncated: np.ndarray,
-        reached: np.ndarray,
-        crossed: np.ndarray,
-    ) -> dict[str, Tensor]:
-        if not done.any():
+    def _episode_metrics(self, dones: Dones) -> dict[str, Tensor]:
+        """Outcome, length and mean speed of the episodes that ended this tick."""
+        if not dones.done.any():
             return {}
-        ids = np.flatnonzero(done)
+        ids = np.flatnonzero(dones.done)
         has_rings = self.cfg.world.n_rings > 0
         values = {
-            "success": reached & ~collision & (crossed | (not has_rings)),
-            "collision": collision,
-            "out_of_bounds": out,
-            "timeout": truncated,
-            "reached_goal": reached,
-            "crossed": crossed & has_rings,
+            "success": dones.reached & ~dones.collision & (dones.crossed | (not has_rings)),
+            "collision": dones.collision,
+            "out_of_bounds": dones.out,
+            "timeout": dones.truncated,
+            "reached_goal": dones.reached,
+            "crossed": dones.crossed & has_rings,
         }
         metrics = {k: self._t(values[k][ids], torch.bool) for k in METRICS}
         metrics["env"] = self._t(ids, torch.long)
