@@ -19,20 +19,21 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def choose_path(monkeypatch):
-    """``choose_path("kernel" | "torch")`` switches the CPU work with two implementations (the
-    perception's per-point work, the simulator's vehicle step and reward terms) for the rest
-    of the test: to compare the two paths within one test."""
-    from dnav_ros.perception import kernels
+    """``choose_path("numba" | "torch")`` sets the backend that ScanHistory, NavEnv, Vehicle
+    and the navigator choose when built from then on in the test (``DNAV_BACKEND``, the one
+    override): to compare the two implementations within one test."""
+    from dnav_ros.perception.backend import OVERRIDE
 
     def choose(path: str) -> None:
-        monkeypatch.setattr(kernels, "wanted", lambda points, compiled: path == "kernel")
+        monkeypatch.setenv(OVERRIDE, path)
 
     return choose
 
 
-@pytest.fixture(params=["kernel", "torch"])
+@pytest.fixture(params=["numba", "torch"])
 def per_point_path(request, choose_path):
-    """Run a test on both implementations: the numba kernels (the CPU default) and the torch
-    ops (the reference and CUDA path). One semantics, one set of tests."""
+    """Run a test on both backends: the numba kernels (the CPU default) and the torch ops (the
+    reference and CUDA path). One semantics, one set of tests. The value is the backend, for
+    the functions that take it."""
     choose_path(request.param)
     return request.param

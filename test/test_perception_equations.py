@@ -10,13 +10,20 @@ from dnav_ros.perception import (
     ScanHistory,
     advance_target,
     euler_to_matrix,
+    kernels,
     observe,
     quaternion_to_matrix,
     way_goal_state,
 )
 from dnav_ros.perception.frames import yaw_matrix
-from dnav_ros.perception.projection import project
-from dnav_ros.perception.saliency import bin_saliency, cell_saliency, sample_bins, top_bins
+from dnav_ros.perception.projection import Projection, project
+from dnav_ros.perception.saliency import (
+    BinSamples,
+    bin_saliency,
+    cell_saliency,
+    sample_bins,
+    top_bins,
+)
 
 pytestmark = pytest.mark.usefixtures("per_point_path")
 CFG = PerceptionConfig()
@@ -157,7 +164,15 @@ def test_eq7_bin_max_and_top_k():
     assert top_bins(CFG, torch.zeros(1, 2, 6), near).tolist() == [[11, 2, 0]]
 
 
-def test_centroid_nearest_sampling_matches_brute_force():
+def gridding(backend: str):
+    """(project, sample_bins) on one backend: the numba kernels take the same arguments."""
+    if backend == "numba":
+        return (lambda cfg, *args: Projection(*kernels.grid(cfg, *args)),
+                lambda cfg, *args: BinSamples(*kernels.sample(cfg, *args)))
+    return project, sample_bins
+
+
+def test_centroid_nearest_sampling_matches_brute_force(per_point_path):
     gen = torch.Generator().manual_seed(3)
     cfg = PerceptionConfig(history=1)
     # 40 points in the bin ahead-left (az 0..60 deg, low elevation) and 5 in another bin.
@@ -168,6 +183,7 @@ def test_centroid_nearest_sampling_matches_brute_force():
     few = torch.tensor([[-2.0, -0.5 - 0.1 * i, 0.2] for i in range(5)])
     cloud = torch.cat((pts, few))
     xyz = cloud.T[None, None]  # [1,1,3,N]
+    project, sample_bins = gridding(per_point_path)
     proj = project(cfg, xyz, torch.zeros(1, 1, 3), torch.zeros(1))
     bin_a = 0 * cfg.n_bins_azimuth + 3  # azimuth 0..60 deg is columns 18..23 -> m = 3
     bin_b = 0 * cfg.n_bins_azimuth + 0  # azimuth ~ -166 deg -> m = 0

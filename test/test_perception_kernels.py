@@ -23,8 +23,8 @@ from dnav_ros.perception import (
 )
 from dnav_ros.perception.frames import reference_yaw, yaw_matrix
 from dnav_ros.perception.history import FAR
-from dnav_ros.perception.projection import project
-from dnav_ros.perception.saliency import sample_bins
+from dnav_ros.perception.projection import Projection, project
+from dnav_ros.perception.saliency import BinSamples, sample_bins
 
 CFG = PerceptionConfig()
 
@@ -60,10 +60,10 @@ def distance_to_cell_edge(xyz: np.ndarray, psi0: float) -> np.ndarray:
 @pytest.mark.parametrize("envs,compact", [(1, True), (4, False)], ids=["serial", "parallel"])
 def test_grid_matches_torch(envs, compact):
     history, offsets, psi0 = filled_history(envs, compact)
-    fast = project(CFG, history.points, offsets, psi0, compiled=True)
-    ref = project(CFG, history.points, offsets, psi0, compiled=False)
+    fast = Projection(*kernels.grid(CFG, history.points, offsets, psi0))
+    ref = project(CFG, history.points, offsets, psi0)
     # Stopping at the stored counts (what observe does) skips only padding.
-    counted = project(CFG, history.points, offsets, psi0, history.counts, compiled=True)
+    counted = Projection(*kernels.grid(CFG, history.points, offsets, psi0, history.counts))
     assert torch.equal(counted.depth, fast.depth) and torch.equal(counted.point_bin, fast.point_bin)
     assert fast.depth.shape == ref.depth.shape
     assert torch.allclose(fast.depth, ref.depth, atol=1e-5)
@@ -79,14 +79,14 @@ def test_grid_matches_torch(envs, compact):
 @pytest.mark.parametrize("envs,compact", [(1, True), (4, False)], ids=["serial", "parallel"])
 def test_sampling_matches_torch(envs, compact):
     history, offsets, psi0 = filled_history(envs, compact)
-    point_bin = project(CFG, history.points, offsets, psi0, compiled=True).point_bin
+    point_bin = kernels.grid(CFG, history.points, offsets, psi0)[1]
     gen = torch.Generator().manual_seed(envs)
     selected = torch.stack([torch.randperm(CFG.n_bins, generator=gen)[: CFG.top_k]
                             for _ in range(envs)])
-    fast = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=True)
-    ref = sample_bins(CFG, history.points, offsets, point_bin, selected, compiled=False)
-    counted = sample_bins(CFG, history.points, offsets, point_bin, selected, history.counts,
-                          compiled=True)
+    fast = BinSamples(*kernels.sample(CFG, history.points, offsets, point_bin, selected))
+    ref = sample_bins(CFG, history.points, offsets, point_bin, selected)
+    counted = BinSamples(*kernels.sample(CFG, history.points, offsets, point_bin, selected,
+                                         history.counts))
     assert torch.equal(counted.points, fast.points) and torch.equal(counted.mask, fast.mask)
     assert torch.equal(fast.mask, ref.mask)
     assert fast.mask.any(-1).sum() >= envs * 3  # some selected bins hold points
@@ -114,7 +114,7 @@ def test_levelled_history_matches_torch(choose_path):
     body[1::89, 2] = float("inf")
     valid = torch.rand(1, len(body), generator=torch.Generator().manual_seed(0)) > 0.1
     stored = {}
-    for path in ("kernel", "torch"):
+    for path in ("numba", "torch"):
         choose_path(path)
         for envs, compact in ((1, True), (2, False)):
             history = ScanHistory(CFG, envs, max_points=None if compact else 20000)
@@ -129,7 +129,7 @@ def test_levelled_history_matches_torch(choose_path):
             order = kept[0].argsort()  # the kernel keeps order, torch's batched path positions
             stored[path, envs] = (kept[:, order], history.counts.clone())
     for envs in (1, 2):
-        fast, ref = stored["kernel", envs], stored["torch", envs]
+        fast, ref = stored["numba", envs], stored["torch", envs]
         assert torch.equal(fast[1], ref[1])
         assert 0 < int(fast[1][0, 0]) < len(body) * 0.9
         assert torch.allclose(fast[0], ref[0], atol=1e-5)
@@ -204,19 +204,21 @@ def test_scan_depth_matches_a_one_frame_history():
     scan_position = torch.stack([s.position for s in seqs])
     position = scan_position + torch.tensor([[0.4, -0.3, 0.1], [0.0, 0.0, 0.0], [-1.0, 0.5, 0.2]])
     target = position + torch.tensor([[20.0, 5.0, 0.0], [-3.0, -9.0, 1.0], [0.0, 30.0, -0.5]])
-    history = ScanHistory(one, 3, max_points=20000, compiled=True)
+    history = ScanHistory(one, 3, max_points=20000, backend="numba")
     history.push(body, valid, rotation, scan_position)
     expected = observe(one, history, position, torch.zeros(3, 3), torch.zeros(3, 3), target,
                        torch.ones(3, dtype=torch.bool)).depth[:, 0]
-    fast = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=True)
-    ref = scan_depth(CFG, body, valid, rotation, scan_position, position, target, compiled=False)
+    fast = scan_depth(CFG, body, valid, rotation, scan_position, position, target,
+                      backend="numba")
+    ref = scan_depth(CFG, body, valid, rotation, scan_position, position, target,
+                     backend="torch")
     assert (expected < CFG.sensing_radius).sum() > 40 * 3  # the scenes are in range
     assert torch.equal(fast, expected)
     # torch's float32 atan2/asin may put a point within ~1e-6 rad of a cell edge across it.
     assert int((~torch.isclose(ref, fast, atol=1e-5)).sum()) <= 3
 
 
-def test_action_to_velocity_matches_torch(choose_path):
+def test_action_to_velocity_matches_torch():
     """Sec. III.F's scaling on both paths: per-axis clamp, the norm clamp to v_max, the
     rotation by psi_0, and NaN kept (the navigator holds on a non-finite command)."""
     from dnav_ros.perception import action_to_velocity
@@ -226,10 +228,24 @@ def test_action_to_velocity_matches_torch(choose_path):
     action[7, 1] = float("nan")
     psi0 = (torch.rand(500, generator=gen) * 2 - 1) * math.pi
     out = {}
-    for path in ("kernel", "torch"):
-        choose_path(path)
-        out[path] = action_to_velocity(action, psi0, 3.0)
-    torch.testing.assert_close(out["kernel"], out["torch"], atol=1e-5, rtol=1e-5, equal_nan=True)
-    assert out["kernel"][7].isnan().all() and torch.isfinite(out["kernel"][8:]).all()
+    for path in ("numba", "torch"):
+        out[path] = action_to_velocity(action, psi0, 3.0, backend=path)
+    torch.testing.assert_close(out["numba"], out["torch"], atol=1e-5, rtol=1e-5, equal_nan=True)
+    assert out["numba"][7].isnan().all() and torch.isfinite(out["numba"][8:]).all()
     speed = out["torch"].norm(dim=-1)
     assert speed[8:].max() <= 3.0 + 1e-5 and (speed[8:] > 2.999).any()
+
+
+def test_the_backend_is_chosen_once_by_device_with_one_override(monkeypatch):
+    from dnav_ros.perception.backend import OVERRIDE, choose
+
+    monkeypatch.delenv(OVERRIDE, raising=False)
+    assert choose("cpu") == "numba" and choose("cuda:0") == "torch"
+    assert choose("cpu", "torch") == "torch"
+    monkeypatch.setenv(OVERRIDE, "torch")
+    assert choose("cpu") == "torch" and ScanHistory(CFG).backend == "torch"
+    assert choose("cpu", "numba") == "numba"  # the constructor's argument wins
+    with pytest.raises(ValueError, match="CPU tensors"):
+        choose("cuda:0", "numba")
+    with pytest.raises(ValueError, match="expected one of"):
+        choose("cpu", "jax")

@@ -203,13 +203,14 @@ def test_same_seed_identical_episodes_and_snapshot_restore_replays() -> None:
             torch.testing.assert_close(u, v, rtol=0, atol=0)
 
 
-@pytest.mark.usefixtures("per_point_path")  # the torch terms and the CPU kernels
-def test_reward_terms_on_hand_made_states() -> None:
+def test_reward_terms_on_hand_made_states(per_point_path) -> None:
+    """Eqs. 9-12 on states worked by hand, on both backends (the torch terms, the kernels)."""
+    backend = per_point_path
     cfg = RewardConfig()
     pos = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     target = torch.tensor([[10.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
     vel = torch.tensor([[2.0, 1.0, 0.0], [2.0, 1.0, 0.0]])
-    r_v = rewards.progress(cfg, vel, pos, target)
+    r_v = rewards.progress(cfg, vel, pos, target, backend=backend)
     torch.testing.assert_close(r_v, torch.tensor([2.0, 0.02]))  # eq. 9: x0.01 within 3 m
 
     r_s = 5.0
@@ -224,7 +225,7 @@ def test_reward_terms_on_hand_made_states() -> None:
     expected_zero = -3.0 * (math.exp(0.5) - 1.0) / (math.exp(0.2) - 1.0)
     torch.testing.assert_close(r_c, torch.tensor([-3.0, 0.0, expected_zero]))  # eq. 11
     both = torch.cat((grid, open_space, walls))
-    r_s_all, r_c_all = rewards.depth_terms(cfg, both, r_s)
+    r_s_all, r_c_all = rewards.depth_terms(cfg, both, r_s, backend=backend)
     torch.testing.assert_close(r_s_all, torch.cat([rewards.safety(g[None], r_s) for g in both]))
     torch.testing.assert_close(r_c_all, torch.tensor([-3.0, 0.0, expected_zero, 0.0, 0.0]))
 
@@ -234,14 +235,14 @@ def test_reward_terms_on_hand_made_states() -> None:
         torch.tensor([[0.0, 3, 4]]),
     )
     a_t, a_1 = torch.tensor([[0.0, 0, 2]]), torch.tensor([[0.0, 0, 0]])
-    r_m = rewards.smoothness(cfg, v_t, v_1, v_2, a_t, a_1)
+    r_m = rewards.smoothness(cfg, v_t, v_1, v_2, a_t, a_1, backend=backend)
     assert r_m.item() == pytest.approx(-cfg.lambda_v * (1 + 5) - cfg.lambda_a * 2)  # eq. 12
 
     terms = {k: torch.tensor([float(i)]) for i, k in enumerate(rewards.TERMS)}
     assert rewards.total(terms).item() == sum(range(len(rewards.TERMS)))
 
 
-def test_reward_kernels_match_torch(choose_path) -> None:
+def test_reward_kernels_match_torch() -> None:
     """The CPU kernels of eqs. 9-12 against the torch terms on random states."""
     cfg = RewardConfig()
     gen = torch.Generator().manual_seed(4)
@@ -252,14 +253,13 @@ def test_reward_kernels_match_torch(choose_path) -> None:
     depth = (torch.rand(b, 6, 36, generator=gen) * 6).clamp(0.2, 5.0)
     depth[::4] = depth[::4].clamp_min(0.6)  # no cell within the 0.5 m buffer
     out = {}
-    for path in ("kernel", "torch"):
-        choose_path(path)
+    for path in ("numba", "torch"):
         out[path] = (
-            rewards.progress(cfg, vel, pos, target),
-            rewards.smoothness(cfg, *commands, accel, accel_1),
-            *rewards.depth_terms(cfg, depth, 5.0),
+            rewards.progress(cfg, vel, pos, target, backend=path),
+            rewards.smoothness(cfg, *commands, accel, accel_1, backend=path),
+            *rewards.depth_terms(cfg, depth, 5.0, backend=path),
         )
-    for k, t in zip(out["kernel"], out["torch"], strict=True):
+    for k, t in zip(out["numba"], out["torch"], strict=True):
         torch.testing.assert_close(k, t, atol=1e-5, rtol=1e-5)
     near = (target - pos).norm(dim=-1) <= cfg.near_goal_radius
     assert near.any() and (~near).any()  # both sides of eq. 9's 3 m switch

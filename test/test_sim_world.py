@@ -410,7 +410,7 @@ def test_vehicle_kernel_matches_torch(choose_path) -> None:
     acceleration limits active, yaws all round the circle."""
     b = 4000
     states = {}
-    for path in ("kernel", "torch"):
+    for path in ("numba", "torch"):
         choose_path(path)
         v = Vehicle(VehicleConfig(tau_min=0.2, tau_max=0.8), b, torch.device("cpu"),
                     torch.Generator().manual_seed(0))
@@ -422,7 +422,7 @@ def test_vehicle_kernel_matches_torch(choose_path) -> None:
             command = torch.randn(b, 3, generator=g) * 3.0  # often beyond v_max
             v.step(command, (torch.rand(b, generator=g) * 2 - 1) * math.pi, 0.05)
         states[path] = v
-    k, t = states["kernel"], states["torch"]
+    k, t = states["numba"], states["torch"]
     for name in ("position", "velocity", "acceleration", "rotation", "odom_position"):
         torch.testing.assert_close(getattr(k, name), getattr(t, name), atol=2e-5, rtol=1e-5)
     dyaw = torch.remainder(k.yaw - t.yaw + math.pi, 2 * math.pi) - math.pi

@@ -54,12 +54,12 @@ def run_ticks(
     ticks: int,
     goal: torch.Tensor,
     on_tick: Callable[[int, Scan, torch.Tensor], None] | None = None,
-    compiled: bool | None = None,
+    backend: str | None = None,
 ) -> TickTimes:
     """Push one scan and compute one action per tick; time each stage with perf_counter.
-    ``compiled``: the per-point implementation (see ScanHistory; default numba on CPU)."""
+    ``backend``: the perception's implementation (default by device: numba on CPU)."""
     cfg = policy.perception
-    history = ScanHistory(cfg, compiled=compiled)
+    history = ScanHistory(cfg, backend=backend)
     times = TickTimes()
     final = torch.tensor([True])
     zero = torch.zeros(1, 3)
@@ -76,7 +76,8 @@ def run_ticks(
             times.action_ms.append((t2 - t1) * 1e3)
             times.total_ms.append((t2 - t0) * 1e3)
             if on_tick is not None:
-                on_tick(i, scan, action_to_velocity(action, obs.psi0, cfg.max_speed)[0])
+                on_tick(i, scan, action_to_velocity(action, obs.psi0, cfg.max_speed,
+                                                    backend=history.backend)[0])
     return times
 
 
@@ -100,13 +101,13 @@ def bench_perception(
     drifting machine speed hits both alike, and reports the ratio of the medians."""
     policy, label = open_policy(model)
     goal = torch.tensor([30.0, 0.0, 1.5])
-    paths = (None, False) if reference else (None,)
+    paths = (None, "torch") if reference else (None,)
     rounds = REFERENCE_ROUNDS if reference else 1
     times = {path: TickTimes() for path in paths}
     for r in range(rounds):
         for path in paths:
             scans = scan_sequence(points=points, seed=seed + r)
-            block = run_ticks(policy, scans, ticks // rounds + warmup, goal, compiled=path)
+            block = run_ticks(policy, scans, ticks // rounds + warmup, goal, backend=path)
             for name in ("data_process_ms", "action_ms", "total_ms"):
                 getattr(times[path], name).extend(getattr(block, name)[warmup:])
     out = {
@@ -119,7 +120,7 @@ def bench_perception(
         **summarise(times[None], 0),
     }
     if reference:
-        torch_path = summarise(times[False], 0)
+        torch_path = summarise(times["torch"], 0)
         out.update({f"torch_{k}": v for k, v in torch_path.items()})
         out["speedup_vs_torch"] = round(torch_path["total_ms_median"] / out["total_ms_median"], 3)
     return out

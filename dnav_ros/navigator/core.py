@@ -28,6 +28,7 @@ from dnav_ros.perception import (
     observe,
     quaternion_to_matrix,
 )
+from dnav_ros.perception import backend as backends
 from dnav_ros.policy import LoadedPolicy, ModelMismatchError
 
 
@@ -111,7 +112,8 @@ class NavigatorCore:
         self.policy = policy
         self.pcfg = policy.perception
         self.frames = CloudFrame(cfg)
-        self.history = ScanHistory(self.pcfg)
+        self.backend = backends.choose("cpu")  # onboard perception runs on the CPU
+        self.history = ScanHistory(self.pcfg, backend=self.backend)
         # The model's own time constants: it was trained on this estimate (perception/motion.py).
         self.motion = MotionEstimator(
             self.pcfg.velocity_tau, self.pcfg.accel_tau, max_gap=cfg.stale_timeout
@@ -133,7 +135,7 @@ class NavigatorCore:
         cached on disk after that) or TorchScript's first optimisation passes. Returns the
         seconds it took."""
         start = time.perf_counter()
-        history = ScanHistory(self.pcfg)
+        history = ScanHistory(self.pcfg, backend=self.backend)
         ring = torch.linspace(0.0, 2.0 * math.pi, 512)
         scan = torch.stack((3 * torch.cos(ring), 3 * torch.sin(ring), 0.5 * torch.sin(5 * ring)), 1)
         zero = torch.zeros(1, 3)
@@ -148,7 +150,7 @@ class NavigatorCore:
     # ------------------------------------------------------------------------------ inputs
     def reset_inputs(self) -> None:
         """Forget all sensor state (a clock jump back: bag loop, simulator restart)."""
-        self.history = ScanHistory(self.pcfg)
+        self.history = ScanHistory(self.pcfg, backend=self.backend)
         self.motion.reset()
         self.poses.clear()
         self.odom_received = self.cloud_received = None
@@ -174,7 +176,7 @@ class NavigatorCore:
             # Scans on either side of an odometry gap are not differenced (eq. 6) any more than
             # positions are: the history starts again from the next scan, as a new episode's
             # does in the simulator (a sim_bridge puts such a gap between episodes).
-            self.history = ScanHistory(self.pcfg)
+            self.history = ScanHistory(self.pcfg, backend=self.backend)
         rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
         self.motion.update(stamp, position, twist_world)
@@ -329,7 +331,8 @@ class NavigatorCore:
             t1 = time.perf_counter()
             action = self.policy.act(obs)
             t2 = time.perf_counter()
-            velocity = action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
+            velocity = action_to_velocity(action, obs.psi0, self.pcfg.max_speed,
+                                          backend=self.backend)[0]
         velocity = velocity.double().numpy()
         speed = float(np.linalg.norm(velocity))
         if speed > self.speed_limit:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import backend as backends
 from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 
@@ -33,9 +34,8 @@ class ScanHistory:
     ``points`` [B, T, 3, N], ``positions`` [B, T, 3]; ``head`` [B] is the slot of the newest
     scan. With ``max_points=None`` the point capacity follows the scans (the onboard case:
     clouds of varying size, a batch of one, compacted to the points that can matter).
-    ``compiled`` picks the implementation of the per-point work in ``push`` and, by default,
-    in :func:`~dnav_ros.perception.observation.observe`: the numba kernels (True), the torch
-    ops (False), or the kernels exactly on CPU (None).
+    ``backend`` (:mod:`~dnav_ros.perception.backend`; default by device) runs the per-point
+    work of ``push`` and of :func:`~dnav_ros.perception.observation.observe` on this history.
     """
 
     def __init__(
@@ -44,12 +44,12 @@ class ScanHistory:
         batch_size: int = 1,
         max_points: int | None = None,
         device: torch.device | str = "cpu",
-        compiled: bool | None = None,
+        backend: str | None = None,
     ) -> None:
         self.cfg = cfg
-        self.compiled = compiled  # per-point work in numba kernels (default: on CPU)
         self.batch_size = batch_size
         self.device = torch.device(device)
+        self.backend = backends.choose(self.device, backend)
         self.compact = max_points is None
         t = cfg.history
         self.points = torch.full((batch_size, t, 3, max_points or 0), FAR, device=self.device)
@@ -96,10 +96,9 @@ class ScanHistory:
         copies of this scan (a new episode starts with zero temporal difference, not with the
         last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
         """
-        compiled = kernels.wanted(points_body, self.compiled)
         if self.compact and self.batch_size == 1:
-            self._push_one(self._kept_one(points_body, valid, rotation, compiled), position[0],
-                           scanned, reset)
+            self._push_one(self._kept_one(points_body, valid, rotation), position[0], scanned,
+                           reset)
             return
         take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         if scanned is not None:
@@ -118,7 +117,7 @@ class ScanHistory:
             raise ValueError(f"scans of {n} points, but the history holds {self.capacity}")
         env = take.nonzero().squeeze(1)
         slot = self.head[env]
-        if compiled:  # levelled straight into the ring slots (and every slot of a fresh env)
+        if self.backend == "numba":  # levelled into the ring slots (every slot of a fresh env)
             kernels.store(points_body, valid, rotation, self._keep_radius, FAR,
                           torch.where(take, self.head, -1), fill, self.points, self.counts)
         else:
@@ -154,10 +153,10 @@ class ScanHistory:
         return levelled.masked_fill_(padding[:, None, :], FAR), count
 
     def _kept_one(
-        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor, compiled: bool
+        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor
     ) -> Tensor:
         """The kept levelled points [3,n] of a batch of one."""
-        if compiled:
+        if self.backend == "numba":
             return kernels.level_one(points_body[0], None if valid is None else valid[0],
                                      rotation[0], self._keep_radius, FAR)
         levelled, count = self._levelled(points_body, valid, rotation)

@@ -30,11 +30,6 @@ from dnav_ros.perception.config import PerceptionConfig
 EDGE_TOLERANCE = 1e-6  # rad: about float32 resolution; see _cells_frame
 
 
-def wanted(points: Tensor, compiled: bool | None) -> bool:
-    """Whether to run these kernels: asked for explicitly, else for every CPU tensor."""
-    return points.device.type == "cpu" if compiled is None else compiled
-
-
 # atan(a) = a * P(a^2) on [0, 1], least squares on Chebyshev nodes: max error 1e-9 rad in float64,
 # float32 rounding (~1e-7 rad) in the float32 loop below.
 _ATAN = tuple(np.float32(c) for c in (

@@ -56,41 +56,37 @@ def observe(
     acceleration: Tensor,
     target: Tensor,
     target_is_final: Tensor,
-    compiled: bool | None = None,
 ) -> Observation:
-    """Eqs. 2-8 for one control tick, batched over B environments (B = 1 onboard).
+    """Eqs. 2-8 for one control tick, batched over B environments (B = 1 onboard), on the
+    history's backend.
 
     Frames are processed in ring-buffer order; only the small per-frame results (grids and
-    sampled points) are put in time order, so no stored point is copied per tick. ``compiled``
-    picks the per-point implementation (default: the history's choice, i.e. the numba kernels
-    on CPU and torch elsewhere).
+    sampled points) are put in time order, so no stored point is copied per tick.
     """
-    compiled = kernels.wanted(history.points, history.compiled if compiled is None else compiled)
-    if compiled:  # the steps below on numba kernels: a handful of calls instead of ~100 ops
+    if history.backend == "numba":  # a handful of kernel calls instead of ~100 torch ops
         psi0, offsets, order, state = kernels.goal_state(
             cfg, history.positions, history.head, position, velocity, acceleration, target,
             target_is_final,
         )
         # The kernels stop at each scan's count and want the contiguous buffer.
-        proj = project(cfg, history.points, offsets, psi0, history.counts, True)
-        depth, bins, selected = kernels.saliency(cfg, proj.depth, order)
-        samples = sample_bins(
-            cfg, history.points, offsets, proj.point_bin, selected, history.counts, True
-        )
-        sampled, mask = kernels.goal_frame(samples.points, samples.mask, order, psi0)
+        cell_depth, point_bin = kernels.grid(cfg, history.points, offsets, psi0, history.counts)
+        depth, bins, selected = kernels.saliency(cfg, cell_depth, order)
+        points, mask = kernels.sample(cfg, history.points, offsets, point_bin, selected,
+                                      history.counts)
+        sampled, mask = kernels.goal_frame(points, mask, order, psi0)
         return Observation(depth, sampled, mask, state, psi0, selected, bins)
 
     psi0 = reference_yaw(position, target)
     offsets = history.positions - position[:, None, :]
     order = history.order()  # [B,T]: slot of frame k
     points = history.stored()  # torch ops would pay for every padding column
-    proj = project(cfg, points, offsets, psi0, history.counts, False)
+    proj = project(cfg, points, offsets, psi0)
     b, t = order.shape
     h, w = proj.depth.shape[2:]
     depth = proj.depth.gather(1, order[:, :, None, None].expand(b, t, h, w))
     bins = bin_saliency(cfg, cell_saliency(depth))
     selected = top_bins(cfg, bins, depth[:, 0])
-    samples = sample_bins(cfg, points, offsets, proj.point_bin, selected, history.counts, False)
+    samples = sample_bins(cfg, points, offsets, proj.point_bin, selected)
     k, s = cfg.top_k, cfg.n_sample
     idx = order[:, :, None, None]
     sampled = samples.points.gather(1, idx[..., None].expand(b, t, k, s, 3))
@@ -114,33 +110,34 @@ def scan_depth(
     scan_position: Tensor,
     position: Tensor,
     target: Tensor,
-    compiled: bool | None = None,
+    *,
+    backend: str,
 ) -> Tensor:
     """D_t [B,H,W] of one scan per env, seen from the current pose: :func:`observe`'s
     ``depth[:, 0]`` for a history whose newest frame is that scan (points_body [B,N,3] body
     frame, valid [B,N] or None, taken at body->world ``rotation`` [B,3,3] and
     ``scan_position`` [B,3]; the current ``position`` and ``target`` [B,3]). The terminal
-    step's D_t of a finished simulated episode. ``compiled`` as for :func:`observe`
-    (default: the numba kernel on CPU, one call; else through a one-frame ScanHistory)."""
-    if kernels.wanted(points_body, compiled):
+    step's D_t of a finished simulated episode. ``backend``: the numba kernel (one call) or
+    torch, through a one-frame ScanHistory."""
+    if backend == "numba":
         return kernels.scan_depth(cfg, points_body, valid, rotation, cfg.keep_radius, FAR,
                                   scan_position, position, target)
     one = dataclasses.replace(cfg, history=1)
     history = ScanHistory(one, points_body.shape[0], max_points=points_body.shape[1],
-                          device=points_body.device, compiled=False)
+                          device=points_body.device, backend="torch")
     history.push(points_body, valid, rotation, scan_position)
     offsets = history.positions - position[:, None, :]  # eq. 3's p_t-k - p_t, of the one frame
-    return project(one, history.stored(), offsets, reference_yaw(position, target),
-                   history.counts, compiled=False).depth[:, 0]
+    return project(one, history.stored(), offsets, reference_yaw(position, target)).depth[:, 0]
 
 
-def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float) -> Tensor:
+def action_to_velocity(action: Tensor, psi0: Tensor, max_speed: float, *, backend: str
+                       ) -> Tensor:
     """Normalised action [B,3] in [-1,1] (goal-aligned frame) -> world ENU velocity [B,3].
 
     Scaled by v_max (Sec. III.F), with the norm clamped to v_max too: three axes at full scale
-    would otherwise ask for sqrt(3) v_max. On CPU the numba kernel (one call).
+    would otherwise ask for sqrt(3) v_max. ``backend``: the numba kernel (one call) or torch.
     """
-    if kernels.wanted(action, None):
+    if backend == "numba":
         return kernels.action_velocity(action.detach(), psi0, max_speed)
     v = rotate_z(action.clamp(-1.0, 1.0) * max_speed, psi0)  # goal-aligned -> ENU
     speed = v.norm(dim=-1, keepdim=True)

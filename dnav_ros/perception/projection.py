@@ -15,7 +15,6 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 
 # The extended grid: rows 0 and H+1 catch points below/above the vertical FOV; three copies of
@@ -55,8 +54,6 @@ def project(
     points: Tensor,
     offsets: Tensor,
     psi0: Tensor,
-    counts: Tensor | None = None,
-    compiled: bool | None = None,
 ) -> Projection:
     """Align every stored scan to the current goal-aligned frame and grid it.
 
@@ -70,14 +67,10 @@ def project(
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W, so column W/2 looks along psi_0 (at the goal),
     v = floor((theta_v - theta_min) / d_theta). Cell depth = min d of its points, r_s if empty.
 
-    ``counts`` [B,T] (optional): the stored points of each scan, which
-    :class:`~dnav_ros.perception.history.ScanHistory` keeps first; the kernel skips the padding.
-    ``compiled`` (default: on CPU tensors) runs the numba kernel of
-    :mod:`dnav_ros.perception.kernels` instead of the torch ops below (the reference, and the
-    CUDA path).
+    The torch backend (:mod:`~dnav_ros.perception.backend`); ``kernels.grid`` is the numba one,
+    which also takes ``counts`` [B,T], the stored points of each scan, to skip the padding that
+    the range test drops here.
     """
-    if kernels.wanted(points, compiled):
-        return Projection(*kernels.grid(cfg, points, offsets, psi0, counts))
     b, t, _, n = points.shape
     h, w = cfg.n_elevation, cfg.n_azimuth
     r_s = cfg.sensing_radius

@@ -13,7 +13,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from dnav_ros.perception import kernels
 from dnav_ros.perception.config import PerceptionConfig
 
 
@@ -66,8 +65,6 @@ def sample_bins(
     offsets: Tensor,
     point_bin: Tensor,
     selected: Tensor,
-    counts: Tensor | None = None,
-    compiled: bool | None = None,
 ) -> BinSamples:
     """Centroid-nearest sampling (Sec. III.D): per selected bin and frame, the N_sample points
     nearest the centroid c_B of that bin's points in that frame; zero-padded, with a mask, when
@@ -75,15 +72,12 @@ def sample_bins(
 
     points [B,T,3,N] levelled scans and offsets [B,T,3] as for
     :func:`~dnav_ros.perception.projection.project`, point_bin [B,T,N] its per-point bins,
-    selected [B,K]. ``counts`` and ``compiled`` as for ``project`` (default: the numba kernel
-    on CPU).
+    selected [B,K]. The torch backend; ``kernels.sample`` is the numba one.
 
     In torch, a per-env bin -> rank table gives every point its bin's rank among the selected in
     one gather; membership is a float weight and distances use |x|^2 - 2 x.c + |c|^2, so the
     per-bin work is two batched matmuls and one top-k.
     """
-    if kernels.wanted(points, compiled):
-        return BinSamples(*kernels.sample(cfg, points, offsets, point_bin, selected, counts))
     b, t, _, n = points.shape
     k, s = cfg.top_k, cfg.n_sample
     flat_xyz = (points + offsets[..., None]).reshape(b * t, 3, n)

@@ -31,6 +31,7 @@ from dnav_ros.perception import (
     rotate_z,
     scan_depth,
 )
+from dnav_ros.perception import backend as backends
 from dnav_ros.perception.frames import reference_yaw
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
@@ -87,6 +88,7 @@ class NavEnv:
         device: torch.device | str | None = None,
         full_range_scans: bool = False,
         env_offset: int = 0,
+        backend: str | None = None,
     ) -> None:
         """``full_range_scans``: cast the LiDAR to its max_range (what the sim_bridge
         publishes). By default rays reach only as far as perception keeps points, r_s +
@@ -96,12 +98,16 @@ class NavEnv:
         ``env_offset``: the global index of the first env when this batch is one worker's share
         of a larger one (:class:`~dnav_ros.sim.parallel.ParallelNavEnv`): world layouts and the
         scan stagger follow the global index, the batch's other random streams are its own
-        (:func:`~dnav_ros.sim.world.batch_seed`)."""
+        (:func:`~dnav_ros.sim.world.batch_seed`).
+
+        ``backend`` (:mod:`~dnav_ros.perception.backend`; default by device) runs the vehicle,
+        the rewards and the perception of every step."""
         self.cfg = cfg
         self.pcfg = perception or cfg.perception()
         cfg.check_perception(self.pcfg)
         self.batch_size = b = batch_size
         self.device = torch.device(device) if device is not None else default_device()
+        self.backend = backends.choose(self.device, backend)
         self.seed = seed
         self.scan_every = cfg.scan_every
         self.world = World(cfg.world, b, seed, env_offset)
@@ -110,8 +116,9 @@ class NavEnv:
         own_seed = batch_seed(seed, env_offset)
         self.lidar = Lidar(cfg.lidar, b, own_seed, cull)
         self.gen = torch.Generator().manual_seed(own_seed)
-        self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen)
-        self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device)
+        self.vehicle = Vehicle(cfg.vehicle, b, self.device, self.gen, self.backend)
+        self.history = ScanHistory(self.pcfg, b, max_points=cfg.lidar.n_rays, device=self.device,
+                                   backend=self.backend)
         # The policy sees v and a as estimated from odometry positions, as onboard (eq. 8).
         self.motion = MotionEstimator(self.pcfg.velocity_tau, self.pcfg.accel_tau, math.inf, b)
         # Pose of each env's latest scan (its points stay in the LiDAR's buffers): terminal D_t.
@@ -250,7 +257,7 @@ class NavEnv:
             depth = depth.clone()
             depth[done_t] = terminal_depth
         terms["safety"], terms["clearance"] = rewards.depth_terms(
-            self.cfg.reward, depth, self.pcfg.sensing_radius)
+            self.cfg.reward, depth, self.pcfg.sensing_radius, backend=self.backend)
         reward = sum(terms.values())
         if episodes:
             episodes["return"] = finished_return[done_t] + reward[done_t]
@@ -270,7 +277,8 @@ class NavEnv:
         step toward it facing the active target, the obstacles' motion. Returns the positions
         before the tick (the ring crossings are judged on the segment flown)."""
         v = self.vehicle
-        command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed)
+        command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed,
+                                     backend=self.backend)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
         v.step(command, reference_yaw(v.odom_position, self.target), self.cfg.dt)
@@ -304,7 +312,8 @@ class NavEnv:
                  if rc.crossing else 0.0)
         terms = {
             "constant": torch.ones(self.batch_size, device=self.device),
-            "progress": rewards.progress(rc, v.velocity, v.position, target),
+            "progress": rewards.progress(rc, v.velocity, v.position, target,
+                                         backend=self.backend),
             "smoothness": rewards.smoothness(
                 rc,
                 self.commands[0],
@@ -312,6 +321,7 @@ class NavEnv:
                 self.commands[2],
                 v.acceleration,
                 self.prev_accel,
+                backend=self.backend,
             ),
             "out_of_bounds": self._t(dones.out * rc.out_of_bounds),
             "goal": self._t(goal_ok * rc.goal),
@@ -384,6 +394,7 @@ class NavEnv:
             self.scan_position[index],
             self.vehicle.odom_position[index],
             self.target[index],
+            backend=self.backend,
         )
 
     def _episode_metrics(self, dones: Dones) -> dict[str, Tensor]:

@@ -2,8 +2,9 @@
 
 All inputs are batched tensors [B, ...] in world ENU; ``depth`` is the current spherical depth
 grid D_t [B,H,W] in metres from perception (empty cells = r_s). The torch code is the reference
-and the CUDA path; CPU tensors go through the one-loop kernels of :mod:`dnav_ros.sim.kernels`
-(a tick's ~40 small tensor ops cost about 1 ms there), equal to float32 rounding.
+and the CUDA path; the numba backend (:mod:`~dnav_ros.perception.backend`, the env's choice)
+runs the one-loop kernels of :mod:`dnav_ros.sim.kernels` instead (a tick's ~40 small tensor
+ops cost about 1 ms on a CPU), equal to float32 rounding.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import kernels as perception_kernels
 from dnav_ros.sim import kernels
 from dnav_ros.sim.config import RewardConfig
 
@@ -37,13 +37,14 @@ TERMS = (
 )
 
 
-def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tensor) -> Tensor:
+def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tensor, *,
+             backend: str) -> Tensor:
     """Eq. 9: R_v = v' . e_hat, scaled by 0.01 within 3 m of the (active) target.
 
     The dot product is rotation-invariant, so it is taken in the world frame; v' . e_hat equals
     the goal-aligned one of eq. 8.
     """
-    if perception_kernels.wanted(velocity, None):
+    if backend == "numba":
         return torch.from_numpy(kernels.progress(
             _np(velocity), _np(position), _np(target), cfg.near_goal_radius,
             cfg.near_goal_scale))
@@ -74,10 +75,11 @@ def clearance(cfg: RewardConfig, depth: Tensor) -> Tensor:
     return torch.where(nearest <= buffer, penalty, torch.zeros_like(penalty))
 
 
-def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float) -> tuple[Tensor, Tensor]:
-    """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (on CPU in
-    one pass over the grids)."""
-    if perception_kernels.wanted(depth, None):
+def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float, *, backend: str
+                ) -> tuple[Tensor, Tensor]:
+    """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (the numba
+    backend in one pass over the grids)."""
+    if backend == "numba":
         safety_, clearance_ = kernels.depth_terms(_np(depth), sensing_radius,
                                                   cfg.safety_buffer, cfg.collision_scale)
         return torch.from_numpy(safety_), torch.from_numpy(clearance_)
@@ -91,13 +93,15 @@ def smoothness(
     command_2: Tensor,
     accel: Tensor,
     accel_1: Tensor,
+    *,
+    backend: str,
 ) -> Tensor:
     """Eq. 12: -lambda_v (|v_t - v_{t-1}| + |v_{t-1} - v_{t-2}|) - lambda_a |a_t - a_{t-1}|.
 
     v is the velocity command (the control input the penalty is meant to smooth), a the
     vehicle's acceleration.
     """
-    if perception_kernels.wanted(command, None):
+    if backend == "numba":
         return torch.from_numpy(kernels.smoothness(
             _np(command), _np(command_1), _np(command_2), _np(accel), _np(accel_1),
             cfg.lambda_v, cfg.lambda_a))

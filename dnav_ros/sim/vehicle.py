@@ -13,8 +13,8 @@ import math
 import torch
 from torch import Tensor
 
+from dnav_ros.perception import backend as backends
 from dnav_ros.perception import euler_to_matrix
-from dnav_ros.perception import kernels as perception_kernels
 from dnav_ros.sim import kernels
 from dnav_ros.sim.config import VehicleConfig
 
@@ -46,9 +46,11 @@ class Vehicle:
     """True kinematic state of B UAVs (world ENU, z up) and their odometry."""
 
     def __init__(
-        self, cfg: VehicleConfig, batch_size: int, device: torch.device, generator: torch.Generator
+        self, cfg: VehicleConfig, batch_size: int, device: torch.device, generator: torch.Generator,
+        backend: str | None = None,
     ) -> None:
         self.cfg = cfg
+        self.backend = backends.choose(device, backend)  # the step's implementation
         self.gen = generator
         b = batch_size
         self.position = torch.zeros(b, 3, device=device)
@@ -74,7 +76,7 @@ class Vehicle:
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
         """Advance dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler."""
         cfg = self.cfg
-        if perception_kernels.wanted(self.position, None):
+        if self.backend == "numba":
             # CPU: the kernel writes new tensors, as the torch path does, because callers keep
             # the previous ones (the env's prev_accel is the last step's acceleration).
             self.position, self.velocity = self.position.clone(), self.velocity.clone()
