@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from dnav_ros.sim import kernels
 from dnav_ros.sim.config import LidarConfig, WorldConfig, load_scenario
+from dnav_ros.sim.kernels import geometry, raycast
 from dnav_ros.sim.lidar import Lidar, ray_order, scan_pattern
 from dnav_ros.sim.vehicle import attitude
 from dnav_ros.sim.world import World
@@ -28,71 +28,72 @@ def unit(*v: float) -> tuple[float, float, float]:
 
 
 def test_ray_box_axis_aligned_and_yawed() -> None:
-    assert kernels.ray_box(0, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(4.5)
+    assert geometry.ray_box(0, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(4.5)
     # Yawed 45 deg: the near corner sits half a diagonal in front of the centre.
     yawed = box(5, 0, 1, 0.5, 0.5, 0.5, math.pi / 4)
-    assert kernels.ray_box(0, 0, 1, 1, 0, 0, yawed, 0) == pytest.approx(5 - 0.5 * math.sqrt(2))
-    assert kernels.ray_box(0, 2, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
-    assert kernels.ray_box(0, 0, 1, -1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
+    assert geometry.ray_box(0, 0, 1, 1, 0, 0, yawed, 0) == pytest.approx(5 - 0.5 * math.sqrt(2))
+    assert geometry.ray_box(0, 2, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
+    assert geometry.ray_box(0, 0, 1, -1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == math.inf
     # From inside: the exit point.
-    assert kernels.ray_box(5, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(0.5)
+    assert geometry.ray_box(5, 0, 1, 1, 0, 0, box(5, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(0.5)
     # Oblique: 3-4-5 triangle onto the face x = 3.
     dx, dy, dz = unit(3, 4, 0)
-    assert kernels.ray_box(0, 0, 1, dx, dy, dz, box(3.5, 4, 1, 0.5, 2, 1), 0) == pytest.approx(5.0)
+    assert geometry.ray_box(0, 0, 1, dx, dy, dz, box(3.5, 4, 1, 0.5, 2, 1), 0) == pytest.approx(5.0)
 
 
 def test_ray_cylinder_side_and_cap() -> None:
     cyl = np.array([[3.0, 0.0, 0.0, 2.0, 0.5]])
-    assert kernels.ray_cylinder(0, 0, 1, 1, 0, 0, cyl, 0) == pytest.approx(2.5)
-    assert kernels.ray_cylinder(3, 0, 4, 0, 0, -1, cyl, 0) == pytest.approx(2.0)  # top cap
-    assert kernels.ray_cylinder(0, 0, 3, 1, 0, 0, cyl, 0) == math.inf  # passes above
-    assert kernels.ray_cylinder(0, 0.6, 1, 1, 0, 0, cyl, 0) == math.inf  # passes beside
+    assert geometry.ray_cylinder(0, 0, 1, 1, 0, 0, cyl, 0) == pytest.approx(2.5)
+    assert geometry.ray_cylinder(3, 0, 4, 0, 0, -1, cyl, 0) == pytest.approx(2.0)  # top cap
+    assert geometry.ray_cylinder(0, 0, 3, 1, 0, 0, cyl, 0) == math.inf  # passes above
+    assert geometry.ray_cylinder(0, 0.6, 1, 1, 0, 0, cyl, 0) == math.inf  # passes beside
     # Tangent-offset chord: y = 0.3 -> enters at x = 3 - sqrt(0.25 - 0.09).
-    assert kernels.ray_cylinder(0, 0.3, 1, 1, 0, 0, cyl, 0) == pytest.approx(3 - 0.4)
+    assert geometry.ray_cylinder(0, 0.3, 1, 1, 0, 0, cyl, 0) == pytest.approx(3 - 0.4)
 
 
 def test_ray_sphere() -> None:
     ball = np.array([[4.0, 0.0, 0.0, 1.0]])
-    assert kernels.ray_sphere(0, 0, 0, 1, 0, 0, ball, 0) == pytest.approx(3.0)
-    assert kernels.ray_sphere(0, 1.01, 0, 1, 0, 0, ball, 0) == math.inf
-    assert kernels.ray_sphere(4, 0, 0, 0, 1, 0, ball, 0) == pytest.approx(1.0)
+    assert geometry.ray_sphere(0, 0, 0, 1, 0, 0, ball, 0) == pytest.approx(3.0)
+    assert geometry.ray_sphere(0, 1.01, 0, 1, 0, 0, ball, 0) == math.inf
+    assert geometry.ray_sphere(4, 0, 0, 0, 1, 0, ball, 0) == pytest.approx(1.0)
 
 
 def test_thin_wire_capsule_hit_by_aimed_ray() -> None:
     wire = np.array([[2.0, -3.0, 1.0, 2.0, 3.0, 1.0, 0.02]])
-    assert kernels.ray_capsule(0, 0, 1, 1, 0, 0, wire, 0) == pytest.approx(1.98)
-    assert kernels.ray_capsule(0, 0, 1.05, 1, 0, 0, wire, 0) == math.inf  # 5 cm above a 2 cm wire
+    assert geometry.ray_capsule(0, 0, 1, 1, 0, 0, wire, 0) == pytest.approx(1.98)
+    assert geometry.ray_capsule(0, 0, 1.05, 1, 0, 0, wire, 0) == math.inf  # 5 cm above a 2 cm wire
     # Along the axis: the hemispherical end cap.
-    assert kernels.ray_capsule(2, -5, 1, 0, 1, 0, wire, 0) == pytest.approx(1.98)
+    assert geometry.ray_capsule(2, -5, 1, 0, 1, 0, wire, 0) == pytest.approx(1.98)
     # Slanted wire, aimed at its midpoint from 4 m away along the horizontal normal.
     slanted = np.array([[5.0, -2.0, 0.0, 5.0, 2.0, 2.0, 0.015]])
-    t = kernels.ray_capsule(1, 0, 1, 1, 0, 0, slanted, 0)
+    t = geometry.ray_capsule(1, 0, 1, 1, 0, 0, slanted, 0)
     # Distance to the axis along x is 4; the ray meets the tube where its distance is r:
     # the axis direction is (0, 2, 1)/sqrt 5, the x axis is perpendicular, so t = 4 - r.
     assert t == pytest.approx(4 - 0.015, abs=1e-9)
 
 
 def test_surface_distances_closed_form() -> None:
-    assert kernels.sdf(0, 0, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(1.5)
-    assert kernels.sdf(0, 2, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(-0.5)
-    assert kernels.sdf(0, 3, 1, 2, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(math.sqrt(0.75))
+    assert geometry.sdf(0, 0, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(1.5)
+    assert geometry.sdf(0, 2, 0, 1, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(-0.5)
+    assert geometry.sdf(0, 3, 1, 2, box(2, 0, 1, 0.5, 0.5, 0.5), 0) == pytest.approx(
+        math.sqrt(0.75))
     cyl = np.array([[0.0, 0.0, 0.0, 2.0, 0.5]])
-    assert kernels.sdf(1, 2, 0, 1, cyl, 0) == pytest.approx(1.5)
-    assert kernels.sdf(1, 0, 0, 3, cyl, 0) == pytest.approx(1.0)
-    assert kernels.sdf(2, 0, 0, 0, np.array([[3.0, 4.0, 0.0, 1.0]]), 0) == pytest.approx(4.0)
+    assert geometry.sdf(1, 2, 0, 1, cyl, 0) == pytest.approx(1.5)
+    assert geometry.sdf(1, 0, 0, 3, cyl, 0) == pytest.approx(1.0)
+    assert geometry.sdf(2, 0, 0, 0, np.array([[3.0, 4.0, 0.0, 1.0]]), 0) == pytest.approx(4.0)
     wire = np.array([[0.0, 0.0, 1.0, 4.0, 0.0, 1.0, 0.02]])
-    assert kernels.sdf(3, 2, 1, 1, wire, 0) == pytest.approx(1.0 - 0.02)
-    assert kernels.sdf(3, 6, 0, 1, wire, 0) == pytest.approx(2.0 - 0.02)
+    assert geometry.sdf(3, 2, 1, 1, wire, 0) == pytest.approx(1.0 - 0.02)
+    assert geometry.sdf(3, 6, 0, 1, wire, 0) == pytest.approx(2.0 - 0.02)
 
     positions = np.array([[2.0, 0.0, 1.0], [10.0, 10.0, 0.2], [10.0, 10.0, 4.4]])
     boxes = np.repeat(box(2.0, 1.0, 1.0, 0.5, 0.6, 0.5)[None], 3, 0)
     empty = {c: np.zeros((3, 0, c)) for c in (5, 4, 7)}
     out = np.zeros(3)
     roof = np.array([np.inf, np.inf, 4.5])  # per env: only the third has a ceiling
-    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], roof, out)
+    geometry.surface_distance(positions, boxes, empty[5], empty[4], empty[7], roof, out)
     np.testing.assert_allclose(out, [0.4, 0.2, 0.1], atol=1e-12)  # box face, floor, ceiling
     # No roof (inf, through the fastmath flags): 4.4 m up, the nearest surface is the floor.
-    kernels.surface_distance(positions, boxes, empty[5], empty[4], empty[7], np.full(3, np.inf),
+    geometry.surface_distance(positions, boxes, empty[5], empty[4], empty[7], np.full(3, np.inf),
                              out)
     np.testing.assert_allclose(out, [0.4, 0.2, 4.4], atol=1e-12)
 
@@ -105,7 +106,7 @@ def _cast(
     points = np.zeros((b, len(dirs), 3), np.float32)
     valid = np.zeros((b, len(dirs)), bool)
     rot = np.repeat(np.eye(3)[None], b, 0)
-    kernels.cast_scans(
+    raycast.cast_scans(
         origins,
         rot,
         np.ascontiguousarray(dirs.T),
@@ -180,7 +181,7 @@ def test_culling_matches_brute_force(scenario: str) -> None:
             b,
             0,
         )
-        kernels.cast_scans(
+        raycast.cast_scans(
             origins,
             rot,
             np.ascontiguousarray(dirs.T),
@@ -217,7 +218,7 @@ def test_cast_order_does_not_change_the_scan() -> None:
                   np.random.default_rng(0).permutation(len(dirs))):
         points = np.zeros((3, len(dirs), 3), np.float32)
         valid = np.zeros((3, len(dirs)), bool)
-        kernels.cast_scans(origins, rot, np.ascontiguousarray(dirs.T), order, np.ones(3, bool),
+        raycast.cast_scans(origins, rot, np.ascontiguousarray(dirs.T), order, np.ones(3, bool),
                            *world.arrays(), world.ceiling, 0.1, 10.0, 0.05, 0.1,
                            np.uint64(9), 64, points, valid)
         scans.append((points, valid))

@@ -3,8 +3,8 @@
 One call plans every env of a batch (a chunk of envs per numba thread). For each env:
 
 1. *What it sees*: the obstacles whose horizontal footprint circle (the simulator's own
-   :func:`~dnav_ros.sim.kernels.footprint`) lies within ``visible_radius`` of the UAV, copied
-   with their ground-truth motion -- linear movers' velocity (speed toward their current
+   :func:`~dnav_ros.sim.kernels.geometry.footprint`) lies within ``visible_radius`` of the UAV,
+   copied with their ground-truth motion -- linear movers' velocity (speed toward their current
    target), balls' velocity, bars' yaw rate. Parked balls (below the floor) are left out.
 2. *Prediction*: each visible obstacle's row at every check time t_k = k * check_s, k = 1..K
    (constant velocity, constant rate), shared by all candidates.
@@ -14,7 +14,7 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    semi-implicit Euler, speed and acceleration limits as the simulator's vehicle, at the
    control dt) and checked every ``check_s``: the clearance is the least, over obstacles and
    the flight volume's faces (floor, ceiling where there is one, the arena's walls and top), of
-   the signed distance (:func:`~dnav_ros.sim.kernels.sdf`) minus the required distance --
+   the signed distance (:func:`~dnav_ros.sim.kernels.geometry.sdf`) minus the required distance --
    collision radius + margin, + margin_growth * t for moving obstacles.
 4. *Score* (lower is better): time to go -- the first t_k within ``arrive`` of the target,
    else T + remaining distance at the horizon's end / v_max (ring waypoints add
@@ -35,7 +35,7 @@ import numpy as np
 
 from dnav_ros.expert.route import field_at
 from dnav_ros.jit import JIT, launch
-from dnav_ros.sim.kernels import footprint, sdf, z_extent
+from dnav_ros.sim.kernels.geometry import footprint, sdf, z_extent
 
 _ROW = 8  # widest primitive row (box)
 

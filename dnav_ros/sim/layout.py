@@ -8,8 +8,8 @@ clear of start, goal and rings by rejection sampling. numba runs numpy's own Gen
 (``test_layouts_are_pinned`` holds every preset to that code's digests); as ~150 small numpy
 calls a layout took 0.74-1.0 ms, here 0.12-0.25 ms (docs/simulator.md).
 
-Rows are written in the layouts of :mod:`dnav_ros.sim.kernels`, in the row order documented in
-:mod:`dnav_ros.sim.world`.
+Rows are written in the layouts of :mod:`dnav_ros.sim.kernels.geometry`, in the row order
+documented in :mod:`dnav_ros.sim.world`.
 """
 
 from __future__ import annotations

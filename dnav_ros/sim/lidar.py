@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from dnav_ros.sim import kernels
 from dnav_ros.sim.config import LidarConfig
+from dnav_ros.sim.kernels import raycast
 from dnav_ros.sim.world import World
 
 # The R2 low-discrepancy sequence (Roberts): 1/phi2 and 1/phi2^2, phi2 the plastic number.
@@ -94,7 +94,7 @@ class Lidar:
         cfg = self.cfg
         key = np.uint64((self.seed * 0x9E3779B97F4A7C15 + frame * 0xD1B54A32D192ED03) & _MASK64)
         dirs, order = self.pattern(frame)
-        kernels.cast_scans(
+        raycast.cast_scans(
             np.ascontiguousarray(positions, dtype=np.float64),
             np.ascontiguousarray(rotations, dtype=np.float64),
             dirs,

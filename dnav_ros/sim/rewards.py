@@ -3,7 +3,7 @@
 All inputs are batched tensors [B, ...] in world ENU; ``depth`` is the current spherical depth
 grid D_t [B,H,W] in metres from perception (empty cells = r_s). The torch code is the reference
 and the CUDA path; the numba backend (:mod:`~dnav_ros.perception.backend`, the env's choice)
-runs the one-loop kernels of :mod:`dnav_ros.sim.kernels` instead (a tick's ~40 small tensor
+runs the one-loop kernels of :mod:`dnav_ros.sim.kernels.rewards` instead (a tick's ~40 small tensor
 ops cost about 1 ms on a CPU), equal to float32 rounding.
 """
 
@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dnav_ros.sim import kernels
 from dnav_ros.sim.config import RewardConfig
+from dnav_ros.sim.kernels import rewards as kernels
 
 
 def _np(t: Tensor) -> np.ndarray:

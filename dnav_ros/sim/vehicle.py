@@ -15,8 +15,8 @@ from torch import Tensor
 
 from dnav_ros.perception import backend as backends
 from dnav_ros.perception import euler_to_matrix
-from dnav_ros.sim import kernels
 from dnav_ros.sim.config import VehicleConfig
+from dnav_ros.sim.kernels import vehicle as kernel
 
 GRAVITY = 9.81
 
@@ -82,7 +82,7 @@ class Vehicle:
             self.position, self.velocity = self.position.clone(), self.velocity.clone()
             self.acceleration, self.yaw = torch.empty_like(self.velocity), self.yaw.clone()
             self.rotation = torch.empty_like(self.rotation)
-            kernels.vehicle_step(
+            kernel.step(
                 command.float().numpy(), yaw_target.float().numpy(), dt, cfg.max_speed,
                 cfg.max_accel, cfg.max_yaw_rate, GRAVITY, self.tau.numpy(),
                 self.position.numpy(), self.velocity.numpy(), self.acceleration.numpy(),

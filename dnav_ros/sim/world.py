@@ -1,8 +1,8 @@
 """Worlds for B environments: generation of the Sec. IV.A scenarios and their obstacle motion.
 
-Geometry lives in numpy arrays in the row layouts of :mod:`dnav_ros.sim.kernels` (the compiled
-ray caster reads them directly), CPU-side whatever device the vehicle state is on. Row order per
-kind, every env the same counts:
+Geometry lives in numpy arrays in the row layouts of :mod:`dnav_ros.sim.kernels.geometry` (the
+compiled ray caster reads them directly), CPU-side whatever device the vehicle state is on. Row
+order per kind, every env the same counts:
 
 * boxes: static | linear movers | rotating bars | ring bars (4 per ring)
 * cylinders: static | linear movers
@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from dnav_ros.sim import kernels, layout
+from dnav_ros.sim import layout
 from dnav_ros.sim.config import WorldConfig
+from dnav_ros.sim.kernels import geometry, motion
 from dnav_ros.sim.layout import PARK_Z
 
 
@@ -56,10 +57,10 @@ class World:
         self.n_static_boxes, self.n_static_cyl = layout.split(cfg.n_static)
         self.nlin_boxes, self.nlin_cyl = layout.split(cfg.n_linear)
         n_boxes = self.n_static_boxes + self.nlin_boxes + cfg.n_rotating + 4 * cfg.n_rings
-        self.boxes = np.zeros((b, n_boxes, kernels.BOX_COLS))
-        self.cylinders = np.zeros((b, self.n_static_cyl + self.nlin_cyl, kernels.CYL_COLS))
-        self.spheres = np.zeros((b, cfg.n_balls, kernels.SPH_COLS))
-        self.capsules = np.zeros((b, cfg.n_wires, kernels.CAP_COLS))
+        self.boxes = np.zeros((b, n_boxes, geometry.BOX_COLS))
+        self.cylinders = np.zeros((b, self.n_static_cyl + self.nlin_cyl, geometry.CYL_COLS))
+        self.spheres = np.zeros((b, cfg.n_balls, geometry.SPH_COLS))
+        self.capsules = np.zeros((b, cfg.n_wires, geometry.CAP_COLS))
         self.start = np.zeros((b, 3))
         self.goal = np.zeros((b, 3))
         self.ring_centre = np.zeros((b, cfg.n_rings, 3))
@@ -123,7 +124,7 @@ class World:
     def advance(self, dt: float, uav_position: np.ndarray, uav_goal: np.ndarray) -> None:
         """Move every dynamic obstacle by one tick; balls are thrown at the UAV's path."""
         p = self._params
-        kernels.move_obstacles(
+        motion.move_obstacles(
             self.rng, dt, self.boxes, self.lin_boxes.start, self.cylinders, self.lin_cyl.start,
             self.rot_boxes.start, self.mover_anchor, self.mover_target, self.mover_speed,
             self.mover_timer, p.dynamic_speed, p.speed_resample_s, p.dynamic_box, p.size,
@@ -167,7 +168,7 @@ class World:
         """Distance [B] from each UAV centre to the nearest true surface (obstacles, floor and
         the episode's ceiling if it has one)."""
         out = np.empty(self.batch_size)
-        kernels.surface_distance(
+        geometry.surface_distance(
             np.ascontiguousarray(positions, dtype=np.float64), *self.arrays(), self.ceiling, out
         )
         return out
