@@ -226,3 +226,18 @@ def test_the_label_depends_on_what_was_flown_not_on_an_unexecuted_plan() -> None
     label = planning.plan(env)
     np.testing.assert_array_equal(planning.previous, env.commands[0].double().numpy())
     np.testing.assert_array_equal(label, Expert().plan(env))
+
+
+def test_clear_below_keeps_air_under_the_path() -> None:
+    """A box top 0.7 m under the straight line to the goal: free for the vehicle's point alone,
+    colliding once the expert keeps 1 m of clear air under its path (the LiDAR's blind cone)."""
+    env = hand_built()
+    env.world.boxes[0, 0] = (12.0, 20.0, 0.5, 1.0, 1.0, 0.5, 1.0, 0.0)  # top at z = 1.0
+    place(env, (8.0, 20.0, 1.7), (30.0, 20.0, 1.7))
+    straight = np.array([[3.0, 0.0, 0.0]])
+    for below, collides in ((0.0, False), (1.0, True)):
+        expert = Expert(ExpertConfig(clear_below=below))
+        expert.plan(env)
+        assert (expert.score(env, straight)[1][0] > 0.0) == collides
+    with pytest.raises(ValueError):
+        ExpertConfig(clear_below=-0.5)

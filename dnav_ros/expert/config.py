@@ -33,6 +33,13 @@ class ExpertConfig:
     # learnt from the observation; math.inf is the omniscient setting.
     visible_radius: float = 5.0
     margin: float = 0.1  # m beyond the collision radius at every rollout point (check spacing)
+    # m of clear air kept under the vehicle's path: obstacles must clear the segment from the
+    # vehicle down to this depth too, so the expert flies around obstacle tops rather than just
+    # over them. A Mid-360 sees nothing below -7 deg: a top the vehicle skims is out of the
+    # student's view exactly when it matters (64 % of a DAgger student's collisions in
+    # medium_dynamic were with a surface below that edge). Not toward a ring waypoint: its
+    # aperture leaves less room under the vehicle. 0: the vehicle's point only.
+    clear_below: float = 0.6
     # m per s of prediction added for moving obstacles: constant-velocity prediction drifts
     # (speeds are redrawn every few seconds, movers turn at their targets).
     margin_growth: float = 0.3
@@ -56,7 +63,8 @@ class ExpertConfig:
         if not self.climbs_deg or self.route_cell <= 0.0 or self.route_blocked_cost < 1.0:
             raise ValueError(f"ExpertConfig: need climbs, route_cell > 0, blocked cost >= 1 in "
                              f"{self}")
-        if self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0:
+        if (self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0
+                or self.clear_below < 0.0):
             raise ValueError(f"ExpertConfig: invalid {self}")
 
     @property

@@ -15,7 +15,8 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    control dt) and checked every ``check_s``: the clearance is the least, over obstacles and
    the flight volume's faces (floor, ceiling where there is one, the arena's walls and top), of
    the signed distance (:func:`~dnav_ros.sim.kernels.geometry.sdf`) minus the required distance --
-   collision radius + margin, + margin_growth * t for moving obstacles.
+   collision radius + margin, + margin_growth * t for moving obstacles -- taken at the vehicle
+   and ``clear_below`` metres under it (a column of clear air: see ExpertConfig).
 4. *Score* (lower is better): time to go -- the first t_k within ``arrive`` of the target,
    else T + remaining distance at the horizon's end / v_max (ring waypoints add
    ``axis_weight`` x the distance off the ring's axis; horizontally the remaining distance is
@@ -131,7 +132,8 @@ def _predict(n, k_checks, check_s, growth, vis_kind, vis_rows, vis_motion, pred,
 def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, max_speed,
              max_accel,
              target, axis, axis_weight, field, cell, n, vis_kind, vis_growth, pred, pred_xy,
-             vis_rxy, size, ceiling, base, influence, arrive, barrier_weight, give_up, bound):
+             vis_rxy, size, ceiling, base, below, influence, arrive, barrier_weight, give_up,
+             bound):
     """(time to go, barrier sum, worst violation) of one command.
 
     Stops early when ``give_up`` (a free candidate exists) and it collides (a positive
@@ -173,6 +175,8 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
                 if dx * dx + dy * dy >= reach * reach:
                     continue  # the footprint circle is farther than the clearance so far
             clear = min(clear, sdf(vis_kind[i], px, py, pz, pred[k], i) - req)
+            if below > 0.0:  # the column of clear air under the vehicle
+                clear = min(clear, sdf(vis_kind[i], px, py, pz - below, pred[k], i) - req)
         if clear < influence:
             barrier += ((influence - clear) / influence) ** 2
         worst = max(worst, -clear)
@@ -196,8 +200,8 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
                boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, mover_target,
                mover_speed, rot_rate, ball_velocity, size, speeds, grid_heading, grid_climb,
                grid_speed, dt, substeps, k_checks, commit, check_s, max_speed, max_accel,
-               radius, base, growth, influence, arrive, barrier_weight, smooth_weight, axis_weight,
-               forced, out_command, out_cost, out_worst):
+               radius, base, below, growth, influence, arrive, barrier_weight, smooth_weight,
+               axis_weight, forced, out_command, out_cost, out_worst):
     total = boxes.shape[1] + cylinders.shape[1] + spheres.shape[1] + capsules.shape[1]
     vis_kind = np.empty(total, np.int64)
     vis_rows = np.zeros((total, _ROW))
@@ -228,6 +232,8 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
         yaw0 = math.atan2(ty, tx)
         ring_axis = axes[b, 0] != 0.0 or axes[b, 1] != 0.0 or axes[b, 2] != 0.0
         w_axis = axis_weight if ring_axis else 0.0
+        # Through a ring's 1.2 m aperture the bottom bar is closer than any column of air.
+        column = 0.0 if ring_axis else below
         prev = previous[b]
         has_prev = math.isfinite(prev[0]) and math.isfinite(prev[1]) and math.isfinite(prev[2])
         best_cost, best_worst = np.inf, np.inf
@@ -261,8 +267,8 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
             togo, barrier, worst = _rollout(
                 ux, uy, uz, p0, v0, tau[b], dt, substeps, k_checks, commit, check_s, max_speed,
                 max_accel, target, axes[b], w_axis, fields[b, active[b]], cell, n, vis_kind,
-                vis_growth, pred, pred_xy, vis_rxy, size, ceilings[b], base, influence, arrive,
-                barrier_weight, have_free, bound)
+                vis_growth, pred, pred_xy, vis_rxy, size, ceilings[b], base, column, influence,
+                arrive, barrier_weight, have_free, bound)
             cost = togo + barrier_weight * barrier + smooth
             if worst <= 0.0:
                 better = not have_free or cost < best_cost
@@ -281,7 +287,7 @@ def _plan_parallel(chunks, positions, velocities, tau, targets, axes, active, fi
                    ceilings, previous, boxes, cylinders, spheres, capsules, lin_box, lin_cyl,
                    rot_box, mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,
                    grid_heading, grid_climb, grid_speed, dt, substeps, k_checks, commit, check_s,
-                   max_speed, max_accel, radius, base, growth, influence, arrive,
+                   max_speed, max_accel, radius, base, below, growth, influence, arrive,
                    barrier_weight, smooth_weight, axis_weight, forced, out_command, out_cost,
                    out_worst):
     n = positions.shape[0]
@@ -291,7 +297,7 @@ def _plan_parallel(chunks, positions, velocities, tau, targets, axes, active, fi
                    capsules, lin_box, lin_cyl, rot_box, mover_target, mover_speed, rot_rate,
                    ball_velocity, size, speeds, grid_heading, grid_climb, grid_speed, dt,
                    substeps, k_checks, commit, check_s, max_speed, max_accel, radius, base,
-                   growth, influence, arrive, barrier_weight, smooth_weight, axis_weight,
+                   below, growth, influence, arrive, barrier_weight, smooth_weight, axis_weight,
                    forced, out_command, out_cost, out_worst)
 
 

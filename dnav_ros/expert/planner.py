@@ -99,7 +99,8 @@ class Expert:
             world.rot_rate, world.ball_velocity, np.asarray(sim.world.size, np.float64),
             self.speeds, self.grid_heading, self.grid_climb, self.grid_speed, sim.dt, substeps,
             checks, commit, check_s, sim.vehicle.max_speed, sim.vehicle.max_accel,
-            c.visible_radius, sim.collision_radius + c.margin, c.margin_growth, c.influence,
+            c.visible_radius, sim.collision_radius + c.margin, c.clear_below, c.margin_growth,
+            c.influence,
             arrive, c.barrier_weight, c.smooth_weight, c.axis_weight, forced, command, cost,
             worst,
         ))
