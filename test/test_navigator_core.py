@@ -290,3 +290,14 @@ def test_warm_up_touches_no_navigation_state(policy):
     core.set_targets(np.array([[5.0, 0.0, 1.0]]), "")
     core.on_odom(0.0, 0.0, "camera_init", np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3))
     assert core.tick(0.01).state == "no_cloud"
+
+
+def test_a_body_frame_twist_is_rotated_into_the_world(policy):
+    """REP-105: an Odometry twist is in the child frame. Yawed 90 deg, 2 m/s body-forward is
+    2 m/s world +y; the same numbers flagged as world-frame stay +x."""
+    yaw90 = np.array([0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4)])
+    for in_body, expected in ((True, [0.0, 2.0, 0.0]), (False, [2.0, 0.0, 0.0])):
+        core = make_core(policy)
+        core.on_odom(0.0, 0.0, "camera_init", np.zeros(3), yaw90, np.array([2.0, 0.0, 0.0]),
+                     twist_in_body=in_body)
+        np.testing.assert_allclose(core.motion.velocity[0], expected, atol=1e-6)

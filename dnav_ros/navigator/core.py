@@ -164,9 +164,12 @@ class NavigatorCore:
         frame_id: str,
         position: np.ndarray,
         quaternion_xyzw: np.ndarray,
-        twist_world: np.ndarray | None = None,
+        twist: np.ndarray | None = None,
+        twist_in_body: bool = False,
     ) -> bool:
-        """One odometry message. Returns True when it completed a pending cloud (now pushed)."""
+        """One odometry message. Returns True when it completed a pending cloud (now pushed).
+        ``twist``: its linear velocity, in the world frame or, with ``twist_in_body``, in the
+        body frame (REP-105: an Odometry twist is in the child frame)."""
         values = np.concatenate((position, quaternion_xyzw))
         if not np.isfinite(values).all() or np.linalg.norm(quaternion_xyzw) < 1e-6:
             raise ValueError(f"odometry with a non-finite pose or zero quaternion: {values}")
@@ -179,7 +182,9 @@ class NavigatorCore:
             self.history = ScanHistory(self.pcfg, backend=self.backend)
         rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
-        self.motion.update(stamp, position, twist_world)
+        if twist is not None and twist_in_body:
+            twist = rotation.double().numpy() @ twist
+        self.motion.update(stamp, position, twist)
         self.odom_frame, self.odom_received = frame_id, now
         if self.pending is not None and stamp >= self.pending.stamp - 1e-4:
             self._push(self.pending)

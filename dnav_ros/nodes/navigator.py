@@ -30,7 +30,7 @@ from dnav_ros.nodes.entry import run_node
 from dnav_ros.nodes.msgs import seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import read_xyz
-from dnav_ros.perception import quaternion_to_matrix, rotate_z
+from dnav_ros.perception import rotate_z
 from dnav_ros.policy import load_policy
 
 
@@ -95,15 +95,11 @@ class NavigatorNode(Node):
             position = np.array([p.x, p.y, p.z])
             quat = np.array([q.x, q.y, q.z, q.w])
             t = msg.twist.twist.linear
-            twist = np.array([t.x, t.y, t.z])
-            if msg.child_frame_id and msg.child_frame_id != msg.header.frame_id:
-                # REP-105: Odometry twist is in the child (body) frame.
-                rotation = quaternion_to_matrix(torch.as_tensor(quat, dtype=torch.float64))
-                twist = rotation.numpy() @ twist
+            # REP-105: an Odometry twist is in the child (body) frame.
+            in_body = bool(msg.child_frame_id) and msg.child_frame_id != msg.header.frame_id
             stamp = stamp_seconds(msg.header.stamp)
-            pushed = self.core.on_odom(
-                self._now(), stamp, msg.header.frame_id, position, quat, twist
-            )
+            pushed = self.core.on_odom(self._now(), stamp, msg.header.frame_id, position, quat,
+                                       np.array([t.x, t.y, t.z]), twist_in_body=in_body)
         except Exception as exc:
             self._warn(f"odometry dropped: {exc}")
             return
