@@ -34,12 +34,12 @@ class ExpertConfig:
     visible_radius: float = 5.0
     margin: float = 0.1  # m beyond the collision radius at every rollout point (check spacing)
     # m of clear air kept under the vehicle's path: obstacles must clear the segment from the
-    # vehicle down to this depth too, so the expert flies around obstacle tops rather than just
-    # over them. A Mid-360 sees nothing below -7 deg: a top the vehicle skims is out of the
-    # student's view exactly when it matters (64 % of a DAgger student's collisions in
-    # medium_dynamic were with a surface below that edge). Not toward a ring waypoint: its
-    # aperture leaves less room under the vehicle. 0: the vehicle's point only.
-    clear_below: float = 0.6
+    # vehicle down to this depth too, so the expert passes obstacle tops higher or goes around.
+    # A Mid-360 sees nothing below -7 deg, and 64 % of a DAgger student's collisions in
+    # medium_dynamic were with a surface below that edge. Not toward a ring waypoint (its
+    # aperture leaves less room). Off by default: 0.6 m cost the expert timeouts in
+    # dense_static and 1.2 M labels of it did not make the student better (docs/expert.md).
+    clear_below: float = 0.0
     # m per s of prediction added for moving obstacles: constant-velocity prediction drifts
     # (speeds are redrawn every few seconds, movers turn at their targets).
     margin_growth: float = 0.3

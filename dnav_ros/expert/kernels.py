@@ -16,7 +16,7 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    the flight volume's faces (floor, ceiling where there is one, the arena's walls and top), of
    the signed distance (:func:`~dnav_ros.sim.kernels.geometry.sdf`) minus the required distance --
    collision radius + margin, + margin_growth * t for moving obstacles -- taken at the vehicle
-   and ``clear_below`` metres under it (a column of clear air: see ExpertConfig).
+   and, with ``clear_below``, that far under it (a column of clear air: see ExpertConfig).
 4. *Score* (lower is better): time to go -- the first t_k within ``arrive`` of the target,
    else T + remaining distance at the horizon's end / v_max (ring waypoints add
    ``axis_weight`` x the distance off the ring's axis; horizontally the remaining distance is
