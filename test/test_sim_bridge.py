@@ -250,8 +250,9 @@ def test_bag_play_remaps_a_recorded_flight_with_its_clock(flight):
 def test_velocity_round_trips_through_the_action():
     psi0 = torch.tensor([0.3, -2.0])
     v = torch.tensor([[1.0, -2.0, 0.5], [0.0, 0.3, -0.2]])
-    back = action_to_velocity(velocity_to_action(v, psi0, 3.0), psi0, 3.0)
-    torch.testing.assert_close(back, v)
+    for backend in ("numba", "torch"):
+        back = action_to_velocity(velocity_to_action(v, psi0, 3.0), psi0, 3.0, backend=backend)
+        torch.testing.assert_close(back, v)
 
 
 def test_parameters_yaml_equals_defaults():
