@@ -65,3 +65,29 @@ def test_spin_stops_when_the_context_shuts_down_and_nothing_wakes_it() -> None:
     assert done.wait(2.0), "spin did not return after the context shut down"
     assert time.monotonic() - started < 3 * WAKE_PERIOD
     node.destroy_node()
+
+
+class _LateInterrupt(Node):
+    """A node whose clean-up is hit by the KeyboardInterrupt of a Ctrl-C that arrives after
+    the context shut down (rclpy's handler does both, in that order)."""
+
+    def __init__(self) -> None:
+        super().__init__("entry_probe")
+        self.interrupted = False
+
+    def destroy_node(self) -> None:
+        if not self.interrupted:
+            self.interrupted = True
+            raise KeyboardInterrupt
+        super().destroy_node()
+
+
+def test_a_ctrl_c_landing_in_the_clean_up_is_still_a_clean_exit() -> None:
+    nodes = []
+
+    def factory() -> Node:
+        nodes.append(_LateInterrupt())
+        return nodes[-1]
+
+    run_node("entry_probe", factory, [], spin=lambda node: rclpy.shutdown())
+    assert nodes[0].interrupted and not rclpy.ok()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import signal
 from collections.abc import Callable, Sequence
@@ -70,6 +71,11 @@ def run_node(
         if rclpy.ok():
             raise
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        # rclpy's Ctrl-C handler shuts the context down and then raises KeyboardInterrupt in
+        # this thread: spin may already have returned on the shut-down context, so the
+        # exception can land here, and must not turn a clean stop into a traceback.
+        with contextlib.suppress(KeyboardInterrupt):
+            if node is not None:
+                node.destroy_node()
+        with contextlib.suppress(KeyboardInterrupt):
+            rclpy.try_shutdown()
