@@ -234,7 +234,7 @@ class NavEnv:
         the reward terms, reset the finished envs, observe. The order inside matters: the
         rewards use the target of the tick that was flown, the terminal D_t the last scan."""
         target = self.target
-        previous = self._apply_action(action)
+        previous = self._apply_action(action, target)
         dones = self._get_dones(previous)
         terms = self._get_rewards(dones, target)
         self.active = advance_target(
@@ -272,16 +272,16 @@ class NavEnv:
             episodes,
         )
 
-    def _apply_action(self, action: Tensor) -> np.ndarray:
+    def _apply_action(self, action: Tensor, target: Tensor) -> np.ndarray:
         """Fly one tick: the action as a velocity command (v_max norm clamp), the vehicle's
-        step toward it facing the active target, the obstacles' motion. Returns the positions
-        before the tick (the ring crossings are judged on the segment flown)."""
+        step toward it facing ``target`` (the active one), the obstacles' motion. Returns the
+        positions before the tick (the ring crossings are judged on the segment flown)."""
         v = self.vehicle
         command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed,
                                      backend=self.backend)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
-        v.step(command, reference_yaw(v.odom_position, self.target), self.cfg.dt)
+        v.step(command, reference_yaw(v.odom_position, target), self.cfg.dt)
         self.steps += 1
         self.tick += 1
         self.world.advance(self.cfg.dt, self._np(v.position), self.world.goal)

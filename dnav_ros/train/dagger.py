@@ -153,8 +153,8 @@ def imitate(
     extra: dict = {}
     if source is not None:
         network, pcfg, ncfg, extra = load_checkpoint(source)
-    sim = training_scenario(tcfg, tcfg.scenario_names[0])
-    pcfg = pcfg or sim.perception()
+    names = tcfg.scenario_names
+    pcfg = pcfg or training_scenario(tcfg, names[0]).perception()
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
     optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
@@ -167,7 +167,6 @@ def imitate(
         for group in optimizer.param_groups:  # a resume may lower it (--dagger-learning-rate)
             group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
-    names = tcfg.scenario_names
     envs = tcfg.envs // len(names)
     # Each scenario of a mixture its own simulator and teacher (seeded apart); the teacher sees
     # what the student's sensing radius covers (and the static map's route).
