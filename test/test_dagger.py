@@ -16,7 +16,7 @@ from dnav_ros.policy.export import load_checkpoint, load_policy
 from dnav_ros.sim.config import load_scenario
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import TrainConfig
-from dnav_ros.train.dagger import LabelBuffer, beta
+from dnav_ros.train.dagger import LabelBuffer, beta, label_weights
 
 
 def test_buffer_keeps_the_expert_labels_and_stays_bounded() -> None:
@@ -41,13 +41,33 @@ def test_buffer_keeps_the_expert_labels_and_stays_bounded() -> None:
                                stored.depth.numpy(), rtol=1e-3, atol=5e-3)
     np.testing.assert_array_equal(buffer.data["point_mask"][2:6].numpy(),
                                   stored.point_mask.numpy())
-    inputs, sampled = buffer.sample(32, torch.Generator().manual_seed(0))
+    inputs, sampled, weights = buffer.sample(32, torch.Generator().manual_seed(0))
     assert sampled.shape == (32, 3) and inputs[0].dtype == torch.float32
+    assert torch.equal(weights, torch.ones(32))  # stored without weights: each weighs 1
     assert inputs[2].dtype == torch.bool
     # Every sampled label is one of the stored ones.
     stored = {tuple(x) for x in buffer.labels.tolist()}
     assert all(tuple(x) in stored for x in sampled.tolist())
     assert buffer.nbytes < 10 * 3000
+
+
+def test_labels_near_obstacles_weigh_more_and_the_buffer_keeps_their_weights() -> None:
+    tcfg = TrainConfig(stage="imitate", dagger_near_weight=4.0, dagger_near_distance=1.5)
+    clearance = np.array([0.3, 0.9, 1.5, 3.0, 0.1])
+    weights = label_weights(tcfg, clearance, collision_radius=0.3)
+    # 1 + 4 at the collision radius (and inside it), halfway at 0.9 m, 1 from 1.5 m on.
+    np.testing.assert_allclose(weights.numpy(), [5.0, 3.0, 1.0, 1.0, 5.0], rtol=1e-6)
+    off = label_weights(TrainConfig(stage="imitate"), clearance, collision_radius=0.3)
+    assert torch.equal(off, torch.ones(5))
+    pcfg = PerceptionConfig()
+    env = NavEnv(load_scenario("dense_static"), pcfg, batch_size=5, seed=3, device="cpu")
+    obs = env.reset()
+    buffer = LabelBuffer(pcfg, capacity=5)
+    buffer.add(obs, torch.zeros(5, 3), weights)
+    _, _, sampled = buffer.sample(64, torch.Generator().manual_seed(0))
+    assert set(sampled.tolist()) <= {5.0, 3.0, 1.0}
+    with pytest.raises(ValueError, match="dagger_near"):
+        TrainConfig(stage="imitate", dagger_near_weight=-1.0)
 
 
 def test_beta_decays_from_one_to_zero() -> None:
@@ -63,6 +83,7 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
     common = [sys.executable, "-m", "dnav_ros.cli", "train", "--stage", "imitate", "--run",
               str(run), "--envs", "4", "--rollouts", "4", "--dagger-buffer", "500",
               "--dagger-batch", "16", "--dagger-beta-labels", "40", "--log-seconds", "0",
+              "--dagger-near-weight", "2",
               "--threads", "1"]
     out = subprocess.run([*common, "--timesteps", "24", "--export", str(tmp_path / "s.pt")],
                          capture_output=True, text=True, timeout=600)

@@ -63,6 +63,12 @@ class TrainConfig:
     dagger_updates_per_label: float = 2.0
     dagger_batch: int = 512
     dagger_learning_rate: float = 3e-4
+    # Labels near obstacles weigh more in the fit: weight 1 + dagger_near_weight * (1 at the
+    # collision distance, falling linearly to 0 at dagger_near_distance m from the nearest true
+    # surface). Most labels are open-air cruising that the student already matches; the few
+    # ticks before a collision carry the avoidance it gets wrong. 0: every label weighs 1.
+    dagger_near_weight: float = 0.0
+    dagger_near_distance: float = 1.5
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
 
@@ -73,6 +79,8 @@ class TrainConfig:
             raise ValueError("envs * rollouts must be divisible by mini_batches")
         if self.dagger_batch < 1 or self.dagger_updates_per_label < 0:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
+        if self.dagger_near_weight < 0 or self.dagger_near_distance <= 0:
+            raise ValueError("TrainConfig: dagger_near_weight >= 0, dagger_near_distance > 0")
         names = self.scenario_names
         if len(names) > 1 and (self.stage != "imitate" or self.envs % len(names)):
             raise ValueError(f"TrainConfig: a scenario mixture ({self.scenario}) needs stage "

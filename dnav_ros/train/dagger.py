@@ -6,9 +6,10 @@ expert with probability beta (decaying linearly from 1 to 0 over ``dagger_beta_l
 labels), else by the student's mean action; every visited state is labelled with the expert's
 action and stored in a bounded ring buffer (float16 observations: depths and point
 coordinates of at most a few metres keep ~3 significant digits, far below the LiDAR's noise),
-and the actor mean is fitted to the labels by MSE, ``dagger_updates_per_label`` sampled
-labels per collected one. The critic is left alone here: the PPO stage that follows warms it
-up with the actor frozen (``--critic-warmup-steps``).
+and the actor mean is fitted to the labels by a weighted MSE (labels near obstacles may weigh
+more: :func:`label_weights`), ``dagger_updates_per_label`` sampled labels per collected one.
+The critic is left alone here: the PPO stage that follows warms it up with the actor frozen
+(``--critic-warmup-steps``).
 
 A short torch loop rather than the ``imitation`` package: its DAgger is built around gymnasium
 environments and Stable-Baselines3 policies, while the expert here must read the batched
@@ -63,31 +64,44 @@ class LabelBuffer:
         self.data = {name: torch.zeros(capacity, *getattr(shapes, name), dtype=dtypes[name])
                      for name in INPUTS}
         self.labels = torch.zeros(capacity, 3)
+        self.weights = torch.ones(capacity)
         self.capacity = capacity
         self.size = 0
         self.next = 0
 
     @property
     def nbytes(self) -> int:
-        tensors = [*self.data.values(), self.labels]
+        tensors = [*self.data.values(), self.labels, self.weights]
         return sum(t.element_size() * t.nelement() for t in tensors)
 
-    def add(self, obs: Observation, labels: Tensor) -> None:
+    def add(self, obs: Observation, labels: Tensor, weights: Tensor | None = None) -> None:
+        """Store a tick's labels; ``weights`` [n] their weight in the fit (default 1)."""
         n = len(labels)
         index = (self.next + torch.arange(n)) % self.capacity
         for name in INPUTS:
             self.data[name][index] = getattr(obs, name).to(self.data[name].dtype)
         self.labels[index] = labels.float()
+        self.weights[index] = 1.0 if weights is None else weights.float()
         self.next = int((self.next + n) % self.capacity)
         self.size = min(self.capacity, self.size + n)
 
-    def sample(self, n: int, generator: torch.Generator) -> tuple[list[Tensor], Tensor]:
-        """``n`` labels drawn uniformly (with replacement): network inputs (float32) and
-        the expert's actions."""
+    def sample(self, n: int, generator: torch.Generator
+               ) -> tuple[list[Tensor], Tensor, Tensor]:
+        """``n`` labels drawn uniformly (with replacement): network inputs (float32), the
+        expert's actions and their weights."""
         index = torch.randint(self.size, (n,), generator=generator)
         inputs = [self.data[name][index] for name in INPUTS]
         inputs = [x if x.dtype == torch.bool else x.float() for x in inputs]
-        return inputs, self.labels[index]
+        return inputs, self.labels[index], self.weights[index]
+
+
+def label_weights(tcfg: TrainConfig, clearance: np.ndarray, collision_radius: float) -> Tensor:
+    """Weight [B] of each label in the fit from the UAV's true clearance [B] (m to the nearest
+    surface): 1 + dagger_near_weight at the collision radius, falling linearly to 1 at
+    dagger_near_distance."""
+    span = max(tcfg.dagger_near_distance - collision_radius, 1e-6)
+    near = np.clip((tcfg.dagger_near_distance - clearance) / span, 0.0, 1.0)
+    return torch.from_numpy(1.0 + tcfg.dagger_near_weight * near).float()
 
 
 def beta(tcfg: TrainConfig, labels: int) -> float:
@@ -204,7 +218,11 @@ def imitate(
                         label = part.expert.act(part.env)
                     with split("inference"), torch.no_grad():
                         student = network(*(getattr(part.obs, name) for name in INPUTS))[0]
-                    buffer.add(part.obs, label)
+                    weights = None
+                    if tcfg.dagger_near_weight:
+                        weights = label_weights(tcfg, part.env.world.surface_distance(
+                            part.env.vehicle.position.numpy()), part.env.cfg.collision_radius)
+                    buffer.add(part.obs, label, weights)
                     with split("simulator"):
                         result = part.env.step(torch.where(part.by_expert[:, None], label,
                                                            student))
@@ -264,12 +282,13 @@ def _fit(
     losses: deque[float],
 ) -> None:
     """Minibatch steps on the actor mean for the samples owed (``dagger_updates_per_label``
-    per collected label)."""
+    per collected label): the squared error summed over the action's axes, averaged over the
+    minibatch with the labels' weights (equal weights: the plain MSE)."""
     batch = tcfg.dagger_batch
     while counters["owed"] >= batch and buffer.size >= batch:
-        inputs, labels = buffer.sample(batch, gen)
+        inputs, labels, weights = buffer.sample(batch, gen)
         mean = network(*inputs)[0]
-        loss = torch.nn.functional.mse_loss(mean, labels)
+        loss = (weights * (mean - labels).square().mean(-1)).sum() / weights.sum()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(network.parameters(), tcfg.grad_norm_clip)
