@@ -83,7 +83,7 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
     common = [sys.executable, "-m", "dnav_ros.cli", "train", "--stage", "imitate", "--run",
               str(run), "--envs", "4", "--rollouts", "4", "--dagger-buffer", "500",
               "--dagger-batch", "16", "--dagger-beta-labels", "40", "--log-seconds", "0",
-              "--dagger-near-weight", "2",
+              "--dagger-near-weight", "2", "--no-compile",
               "--threads", "1"]
     out = subprocess.run([*common, "--timesteps", "24", "--export", str(tmp_path / "s.pt")],
                          capture_output=True, text=True, timeout=600)
@@ -105,7 +105,8 @@ def test_imitate_smoke_run_checkpoints_exports_and_resumes(tmp_path) -> None:
 def test_bench_train_reports_both_learners_and_their_split():
     from dnav_ros.train.bench import bench_train
 
-    report = bench_train(envs=16, rollouts=1, sim_workers=1, threads=1)  # 512 labels: a fit
+    # 512 labels: a fit. Eager: the compiled network has its own test.
+    report = bench_train(envs=16, rollouts=1, sim_workers=1, threads=1, compile=False)
     assert report["ppo_env_steps_per_s"] > 0 and report["dagger_env_steps_per_s"] > 0
     assert {"simulator", "inference", "update"} <= set(report["ppo_split"])
     assert {"simulator", "expert", "inference", "update"} <= set(report["dagger_split"])
@@ -124,7 +125,7 @@ def test_beta_decides_who_flies_each_episode(tmp_path, beta_labels, pilot):
     scenario.write_text("name: tiny\nhorizon: 10\nworld:\n  n_static: 0\n")
     tcfg = TrainConfig(stage="imitate", scenario=str(scenario), envs=4, timesteps=24,
                        rollouts=4, mini_batches=4, dagger_buffer=200, dagger_batch=8,
-                       log_seconds=0.0, dagger_beta_labels=beta_labels)
+                       log_seconds=0.0, dagger_beta_labels=beta_labels, compile=False)
     imitate(tcfg, tmp_path / "run")
     last = json.loads((tmp_path / "run" / "progress.jsonl").read_text().splitlines()[-1])
     other = "student" if pilot == "expert" else "expert"
@@ -146,7 +147,7 @@ def test_a_scenario_mixture_splits_the_envs_and_reports_each(tmp_path):
         names.append(str(tmp_path / f"{name}.yaml"))
     tcfg = TrainConfig(stage="imitate", scenario=",".join(names), envs=8, timesteps=24,
                        rollouts=4, mini_batches=4, dagger_buffer=400, dagger_batch=8,
-                       log_seconds=0.0, dagger_beta_labels=0)
+                       log_seconds=0.0, dagger_beta_labels=0, compile=False)
     imitate(tcfg, tmp_path / "run")
     last = json.loads((tmp_path / "run" / "progress.jsonl").read_text().splitlines()[-1])
     assert last["env_steps"] == last["buffer"] == 8 * 24

@@ -16,6 +16,7 @@ from dnav_ros.train.trainer import (
     CHECKPOINT,
     PROGRESS,
     build,
+    compile_network,
     train,
     training_scenario,
 )
@@ -42,7 +43,8 @@ def test_layout_pack_unpack_round_trip():
 
 def test_smoke_training_run(tmp_path):
     tcfg = TrainConfig(
-        scenario="empty", envs=4, timesteps=48, rollouts=16, mini_batches=4, log_seconds=0.0
+        scenario="empty", envs=4, timesteps=48, rollouts=16, mini_batches=4, log_seconds=0.0,
+        compile=False,
     )
     run = tmp_path / "run"
     checkpoint = train(tcfg, run)
@@ -68,7 +70,8 @@ def test_smoke_training_run(tmp_path):
 
     # Resume continues from the saved step, then the result exports and loads.
     tcfg2 = TrainConfig(
-        scenario="empty", envs=4, timesteps=64, rollouts=16, mini_batches=4, log_seconds=0.0
+        scenario="empty", envs=4, timesteps=64, rollouts=16, mini_batches=4, log_seconds=0.0,
+        compile=False,
     )
     train(tcfg2, run, resume=True)
     _, _, _, extra = load_checkpoint(run / CHECKPOINT)
@@ -93,7 +96,7 @@ def test_training_with_simulator_workers(tmp_path, monkeypatch):
     trainer_make_env = trainer.make_env
     monkeypatch.setattr(trainer, "make_env", make_env)
     tcfg = TrainConfig(scenario="empty", envs=4, timesteps=16, rollouts=16, mini_batches=4,
-                       log_seconds=0.0, sim_workers=2)
+                       log_seconds=0.0, sim_workers=2, compile=False)
     _, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run"))
     assert extra["step"] == 16 and extra["train"]["sim_workers"] == 2
     (env,) = built
@@ -131,7 +134,7 @@ def test_kill_saves_a_resumable_checkpoint(tmp_path):
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "dnav_ros.cli", "train", "--run", str(run), "--scenario",
            "empty", "--envs", "4", "--timesteps", "100000", "--rollouts", "16",
-           "--mini-batches", "4", "--log-seconds", "0"]
+           "--mini-batches", "4", "--log-seconds", "0", "--no-compile"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
@@ -222,7 +225,8 @@ def test_critic_warmup_moves_only_the_critic_then_everything(tmp_path):
     save_checkpoint(init, network, pcfg, ncfg)
     start = {k: v.clone() for k, v in network.state_dict().items()}
     tcfg = TrainConfig(scenario="empty", envs=4, timesteps=32, rollouts=16, mini_batches=4,
-                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3)
+                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3,
+                       compile=False)
     warm, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run", init=init))
     assert extra["init"] == str(init)
     moved = {k for k, v in warm.state_dict().items() if not torch.equal(v, start[k])}
@@ -230,7 +234,49 @@ def test_critic_warmup_moves_only_the_critic_then_everything(tmp_path):
     lr = [json.loads(x)["lr"] for x in (tmp_path / "run" / PROGRESS).read_text().splitlines()]
     assert lr[-1] == pytest.approx(1e-3)
     tcfg = TrainConfig(scenario="empty", envs=4, timesteps=64, rollouts=16, mini_batches=4,
-                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3)
+                       log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3,
+                       compile=False)
     after, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run", resume=True))
     assert extra["init"] == str(init)  # kept through the resume
     assert not torch.equal(after.actor.weight, start["actor.weight"])
+
+
+def test_the_compiled_network_computes_what_the_eager_one_does(monkeypatch, capsys):
+    """TrainConfig.compile: the same outputs and gradients on real observations, the same
+    state_dict keys (checkpoints unchanged); without a C++ compiler it stays eager."""
+    import copy
+    import shutil
+
+    from dnav_ros.perception import PerceptionConfig
+    from dnav_ros.policy.config import NetworkConfig
+    from dnav_ros.policy.network import DNavNetwork
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv
+
+    pcfg = PerceptionConfig()
+    env = NavEnv(load_scenario("medium_dynamic"), pcfg, batch_size=8, seed=5, device="cpu")
+    obs = env.reset()
+    for _ in range(12):
+        obs = env.step(torch.zeros(8, 3)).obs
+    inputs = (obs.depth, obs.points, obs.point_mask, obs.state)
+    torch.manual_seed(0)
+    eager = DNavNetwork(pcfg, NetworkConfig())
+    compiled = copy.deepcopy(eager)
+    assert compile_network(compiled, True) and not compile_network(eager, False)
+    grads = []
+    for network in (eager, compiled):
+        mean, value = network(*inputs)
+        (mean.square().sum() + value.sum()).backward()
+        grads.append({k: p.grad.clone() for k, p in network.named_parameters()
+                      if p.grad is not None})  # log_std: the Gaussian's, not the forward's
+        if network is eager:
+            reference = mean.detach(), value.detach()
+    torch.testing.assert_close(mean.detach(), reference[0], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(value.detach(), reference[1], rtol=1e-4, atol=1e-5)
+    assert compiled.state_dict().keys() == eager.state_dict().keys()
+    assert grads[0].keys() == grads[1].keys() and len(grads[0]) > 20
+    for name, grad in grads[0].items():
+        torch.testing.assert_close(grads[1][name], grad, rtol=1e-3, atol=1e-5)
+    monkeypatch.setattr(shutil, "which", lambda _name: None)
+    assert not compile_network(DNavNetwork(pcfg, NetworkConfig()), True)
+    assert "no C++ compiler" in capsys.readouterr().out

@@ -28,16 +28,18 @@ def _rate(run: Path, envs: int, warmup_steps: int) -> tuple[float, dict[str, flo
     return steps / wall, split
 
 
-def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int) -> dict:
+def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int,
+                compile: bool = True) -> dict:
     """A short PPO run (stage base, the paper's PPO settings) and a short DAgger run at
-    ``envs``, each timed over ``rollouts`` rollouts after a first, untimed one."""
+    ``envs``, each timed over ``rollouts`` rollouts after a first, untimed one (which also
+    compiles the network when ``compile``, TrainConfig.compile)."""
     from dnav_ros.train.dagger import imitate
     from dnav_ros.train.trainer import train
 
     if rollouts < 1:
         raise ValueError("bench_train: time at least one rollout")
     base = TrainConfig(envs=envs, timesteps=32 * (rollouts + 1), log_seconds=0.0,
-                       threads=threads, checkpoint_minutes=1e9)
+                       threads=threads, checkpoint_minutes=1e9, compile=compile)
     report: dict = {"bench": "train", "envs": envs, "rollouts_timed": rollouts}
     with tempfile.TemporaryDirectory() as tmp:
         ppo = dataclasses.replace(base, sim_workers=sim_workers)
@@ -50,6 +52,6 @@ def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int) -> dic
         rate, split = _rate(Path(tmp) / "dagger", envs, dagger.rollouts)
         report["dagger_env_steps_per_s"] = round(rate, 1)
         report["dagger_split"] = {k: round(v, 3) for k, v in split.items()}
-    report.update(sim_workers=sim_workers, threads=threads, torch_threads=torch.get_num_threads(),
-                  load_avg_1m=round(os.getloadavg()[0], 2))
+    report.update(sim_workers=sim_workers, threads=threads, compile=compile,
+                  torch_threads=torch.get_num_threads(), load_avg_1m=round(os.getloadavg()[0], 2))
     return report

@@ -16,6 +16,8 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     b.add_argument("--rollouts", type=int, default=2, help="timed rollouts of 32 steps each")
     b.add_argument("--sim-workers", type=int, default=2, help="PPO's simulator processes")
     b.add_argument("--threads", type=int, default=2, help="torch/numba threads")
+    b.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the network, as training does (TrainConfig.compile)")
     b.add_argument("--json", action="store_true", help="print one JSON line")
     b.set_defaults(func=_bench)
     p = sub.add_parser(
@@ -71,8 +73,8 @@ def _bench(args: argparse.Namespace) -> int:
     from dnav_ros.cli import print_report
     from dnav_ros.train.bench import bench_train
 
-    print_report(bench_train(args.envs, args.rollouts, args.sim_workers, args.threads),
-                 args.json)
+    print_report(bench_train(args.envs, args.rollouts, args.sim_workers, args.threads,
+                             args.compile), args.json)
     return 0
 
 

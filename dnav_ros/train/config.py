@@ -69,6 +69,10 @@ class TrainConfig:
     # ticks before a collision carry the avoidance it gets wrong. 0: every label weighs 1.
     dagger_near_weight: float = 0.0
     dagger_near_distance: float = 1.5
+    # torch.compile the network for the learner's forward and backward passes (PPO and DAgger;
+    # the exported policy is unaffected): ~1.5x faster fitting on this CPU after a first
+    # compilation of ~30 s (docs/performance.md). Without a C++ compiler it stays eager.
+    compile: bool = True
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
 

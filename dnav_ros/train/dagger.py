@@ -41,6 +41,7 @@ from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
     CHECKPOINT,
     PROGRESS,
+    compile_network,
     interruptible,
     set_threads,
     training_scenario,
@@ -171,6 +172,7 @@ def imitate(
     pcfg = pcfg or training_scenario(tcfg, names[0]).perception()
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
+    compile_network(network, tcfg.compile)
     optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
     # samples: trained so far; owed: samples still to train for the labels collected (each
     # label adds dagger_updates_per_label), so a resume with another ratio applies it from then.

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import shutil
 import signal
 import threading
 import time
@@ -30,6 +32,7 @@ from dnav_ros.config import to_dict
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint
+from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.parallel import make_env
 from dnav_ros.train.config import TrainConfig
@@ -158,6 +161,20 @@ def set_threads(threads: int) -> None:
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
+def compile_network(network: DNavNetwork, enabled: bool) -> bool:
+    """``torch.compile`` the network's forward in place (its state_dict keeps its keys, so
+    checkpoints are unchanged); returns whether it did. Inductor's CPU code is C++: without a
+    compiler on the PATH the network stays eager, and says so."""
+    if not enabled:
+        return False
+    if not any(shutil.which(cc) for cc in (os.environ.get("CXX", "g++"), "c++")):
+        print("[dnav train] no C++ compiler found: the network runs eager (--no-compile)",
+              flush=True)
+        return False
+    network.compile(dynamic=False)
+    return True
+
+
 def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     """What holding at the goal would earn after arriving, discounted: sum_k>=1 gamma^k (1 +
     R_g) -- eq. 13's constant and goal terms on every later step (TrainConfig.success_hold)."""
@@ -196,6 +213,7 @@ def build(
     )
     torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
+    compile_network(model.network, tcfg.compile)
     cfg = PPO_CFG(
         rollouts=tcfg.rollouts,
         learning_epochs=tcfg.learning_epochs,
