@@ -70,8 +70,8 @@ class TrainConfig:
     dagger_near_weight: float = 0.0
     dagger_near_distance: float = 1.5
     # torch.compile the network for the learner's forward and backward passes (PPO and DAgger;
-    # the exported policy is unaffected): ~1.5x faster fitting on this CPU after a first
-    # compilation of ~30 s (docs/performance.md). Without a C++ compiler it stays eager.
+    # the exported policy is unaffected): PPO 1.25-1.4x faster on this CPU after a first
+    # compilation of ~30 s (docs/expert.md). Without a C++ compiler it stays eager.
     compile: bool = True
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
