@@ -79,7 +79,7 @@ def test_eq2_attitude_compensation():
     assert (grid_of([[3.0, 0.0, 0.0]], down).depth < CFG.sensing_radius).sum() == 0
 
 
-def test_quaternion_matches_euler():
+def test_quaternion_matches_euler(per_point_path):
     roll, pitch, yaw = torch.tensor([0.1]), torch.tensor([-0.2]), torch.tensor([2.5])
     cy, sy = math.cos(1.25), math.sin(1.25)
     cp, sp = math.cos(-0.1), math.sin(-0.1)
@@ -90,7 +90,11 @@ def test_quaternion_matches_euler():
         cr * cp * sy - sr * sp * cy,
         cr * cp * cy + sr * sp * sy,
     ]])
-    assert torch.allclose(quaternion_to_matrix(q), euler_to_matrix(roll, pitch, yaw), atol=1e-6)
+    expected = euler_to_matrix(roll, pitch, yaw)
+    assert torch.allclose(quaternion_to_matrix(q, backend=per_point_path), expected, atol=1e-6)
+    # Normalised first: a denormalised message (x2) gives the same rotation.
+    assert torch.allclose(quaternion_to_matrix(2 * q[0], backend=per_point_path), expected[0],
+                          atol=1e-6)
 
 
 def test_truncation_at_sensing_radius():
@@ -217,13 +221,14 @@ def test_eq8_way_goal_state():
     assert s[11].item() == 3.0 and s[12].item() == 0.0
 
 
-def test_active_target_switch_and_final_flag():
+def test_active_target_switch_and_final_flag(per_point_path):
+    def advance(position, active):
+        return advance_target(torch.tensor([position]), targets, n, torch.tensor([active]), 0.5,
+                              backend=per_point_path).item()
+
     targets = torch.tensor([[[1.0, 0, 1], [2.0, 0, 1], [5.0, 0, 1]]])
     n = torch.tensor([3])
-    active = torch.tensor([0])
-    active = advance_target(torch.tensor([[0.7, 0, 1]]), targets, n, active, 0.5)
-    assert active.item() == 1  # 0.3 m from waypoint 0 < 0.5 m
-    active = advance_target(torch.tensor([[0.7, 0, 1]]), targets, n, active, 0.5)
-    assert active.item() == 1  # 1.3 m from waypoint 1: stays
-    active = advance_target(torch.tensor([[4.9, 0, 1]]), targets, n, torch.tensor([2]), 0.5)
-    assert active.item() == 2  # the final goal is never left
+    assert advance([0.7, 0, 1], 0) == 1  # 0.3 m from waypoint 0 < 0.5 m
+    assert advance([0.7, 0, 1], 1) == 1  # 1.3 m from waypoint 1: stays
+    assert advance([4.9, 0, 1], 2) == 2  # the final goal is never left
+    assert advance([4.9, 0, 1], 1) == 1  # 2.9 m from waypoint 1: no skipping ahead

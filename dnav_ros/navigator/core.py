@@ -180,7 +180,8 @@ class NavigatorCore:
             # positions are: the history starts again from the next scan, as a new episode's
             # does in the simulator (a sim_bridge puts such a gap between episodes).
             self.history = ScanHistory(self.pcfg, backend=self.backend)
-        rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
+        rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32),
+                                        backend=self.backend)
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
         if twist is not None and twist_in_body:
             twist = rotation.double().numpy() @ twist
@@ -355,16 +356,17 @@ class NavigatorCore:
 
     def _advance(self, position: torch.Tensor) -> None:
         """The way-goal switch of training (advance_target), then the goal-reached latch."""
-        targets = torch.as_tensor(self.targets, dtype=torch.float32)
+        targets = self.targets
         self.active = int(
             advance_target(
                 position,
-                targets[None],
+                torch.as_tensor(targets, dtype=torch.float32)[None],
                 torch.tensor([len(targets)]),
                 torch.tensor([self.active]),
                 self.pcfg.waypoint_threshold,
+                backend=self.backend,
             )[0]
         )
         final = self.active == len(targets) - 1
-        if final and float((targets[-1] - position[0]).norm()) < self.cfg.goal_tolerance:
+        if final and np.linalg.norm(targets[-1] - position[0].numpy()) < self.cfg.goal_tolerance:
             self.reached = True

@@ -239,7 +239,7 @@ class NavEnv:
         terms = self._get_rewards(dones, target)
         self.active = advance_target(
             self.vehicle.odom_position, self.targets, self.n_targets, self.active,
-            self.pcfg.waypoint_threshold,
+            self.pcfg.waypoint_threshold, backend=self.backend,
         )
         scanned = (self.steps + self.phase) % self.scan_every == 0
         self._cast(scanned)

@@ -1,6 +1,7 @@
 """Eq. 8 on the numba backend: psi_0, the frame offsets and the way-goal state in one call
 (:func:`goal_state`, as :func:`~dnav_ros.perception.waygoal.way_goal_state` and
-:func:`~dnav_ros.perception.frames.reference_yaw` do in torch)."""
+:func:`~dnav_ros.perception.frames.reference_yaw` do in torch), and the active-target switch
+(:func:`advance_target`)."""
 
 from __future__ import annotations
 
@@ -78,3 +79,23 @@ def goal_state(
                 state)
     return (torch.from_numpy(psi0), torch.from_numpy(offsets), torch.from_numpy(order),
             torch.from_numpy(state))
+
+
+@nb.njit(**JIT)
+def _advance(position, targets, n_targets, active, threshold, out):
+    for b in range(position.shape[0]):
+        a = active[b]
+        d2 = 0.0
+        for j in range(3):
+            d = targets[b, a, j] - position[b, j]
+            d2 += d * d
+        out[b] = a + 1 if math.sqrt(d2) < threshold and a < n_targets[b] - 1 else a
+
+
+def advance_target(position: Tensor, targets: Tensor, n_targets: Tensor, active: Tensor,
+                   threshold: float) -> Tensor:
+    """:func:`~dnav_ros.perception.waygoal.advance_target` in one call (float32 distances)."""
+    out = np.empty(position.shape[0], np.int64)
+    _advance(position.float().numpy(), targets.float().numpy(), n_targets.numpy(),
+             active.numpy(), np.float32(threshold), out)
+    return torch.from_numpy(out)
