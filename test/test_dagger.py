@@ -70,6 +70,22 @@ def test_labels_near_obstacles_weigh_more_and_the_buffer_keeps_their_weights() -
         TrainConfig(stage="imitate", dagger_near_weight=-1.0)
 
 
+def test_the_teacher_is_configured_from_a_yaml_file(tmp_path) -> None:
+    from dnav_ros.config import ConfigError
+    from dnav_ros.train.dagger import expert_config
+
+    pcfg = PerceptionConfig()
+    assert expert_config(TrainConfig(stage="imitate"), pcfg).visible_radius == pcfg.sensing_radius
+    path = tmp_path / "expert.yaml"
+    path.write_text("previous: velocity\nroute_blocked_cost: 1.0\n")
+    cfg = expert_config(TrainConfig(stage="imitate", expert=str(path)), pcfg)
+    assert (cfg.previous, cfg.route_blocked_cost) == ("velocity", 1.0)
+    assert cfg.visible_radius == pcfg.sensing_radius  # the student's radius unless the file says
+    path.write_text("previuos: velocity\n")  # a typo is an error, not a silent default
+    with pytest.raises(ConfigError, match="previuos"):
+        expert_config(TrainConfig(stage="imitate", expert=str(path)), pcfg)
+
+
 def test_beta_decays_from_one_to_zero() -> None:
     tcfg = TrainConfig(stage="imitate", dagger_beta_labels=1000)
     assert beta(tcfg, 0) == 1.0

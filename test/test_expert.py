@@ -228,6 +228,23 @@ def test_the_label_depends_on_what_was_flown_not_on_an_unexecuted_plan() -> None
     np.testing.assert_array_equal(label, Expert().plan(env))
 
 
+def test_the_previous_choice_may_be_the_vehicles_velocity() -> None:
+    """ExpertConfig.previous = "velocity": the reference is the velocity the student observes,
+    so the label is the one a command-referenced expert gives when that velocity was the
+    command flown."""
+    env = NavEnv(load_scenario("medium_dynamic"), batch_size=4, seed=5, device="cpu")
+    env.reset()
+    for _ in range(10):
+        env.step(torch.tensor([[0.0, 0.6, 0.0]]).expand(4, 3))
+    by_velocity = Expert(ExpertConfig(previous="velocity"))
+    label = by_velocity.plan(env)
+    np.testing.assert_array_equal(by_velocity.previous, env.vehicle.velocity.double().numpy())
+    env.commands[0] = env.vehicle.velocity
+    np.testing.assert_array_equal(label, Expert().plan(env))
+    with pytest.raises(ValueError):
+        ExpertConfig(previous="plan")
+
+
 def test_clear_below_keeps_air_under_the_path() -> None:
     """A box top 0.7 m under the straight line to the goal: free for the vehicle's point alone,
     colliding once the expert keeps 1 m of clear air under its path (the LiDAR's blind cone)."""

@@ -46,6 +46,11 @@ class ExpertConfig:
     influence: float = 0.6  # m: the clearance barrier acts this far beyond the required margin
     barrier_weight: float = 1.0
     smooth_weight: float = 0.3  # per (m/s / v_max) of change from the previous choice
+    # What "the previous choice" (a candidate and the smoothness reference) is: "command", the
+    # command the vehicle flew last tick; or "velocity", the vehicle's velocity now. A student
+    # sees its velocity (estimated from odometry) but not the command it sent, so with
+    # "velocity" a label is a function of what the student observes.
+    previous: str = "command"
     # Ring waypoints: extra metres per metre off the ring's axis, so that the approach lines up
     # with the aperture instead of cutting in at an angle.
     axis_weight: float = 1.0
@@ -64,7 +69,7 @@ class ExpertConfig:
             raise ValueError(f"ExpertConfig: need climbs, route_cell > 0, blocked cost >= 1 in "
                              f"{self}")
         if (self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0
-                or self.clear_below < 0.0):
+                or self.clear_below < 0.0 or self.previous not in ("command", "velocity")):
             raise ValueError(f"ExpertConfig: invalid {self}")
 
     @property

@@ -29,8 +29,9 @@ class Expert:
     The previous choice (a candidate, and the smoothness term's reference) is the command the
     env's vehicle flew last tick, whoever chose it: when the expert flies that is its own last
     plan; when a student flies (DAgger) the label then depends only on what the student's
-    observation reflects (its velocity and acceleration), not on a plan nobody executed. A new
-    episode (the env's step counter at 0) starts without one.
+    observation reflects (its velocity and acceleration), not on a plan nobody executed. With
+    ``ExpertConfig.previous = "velocity"`` it is the vehicle's velocity instead. A new episode
+    (the env's step counter at 0) starts without one.
     """
 
     def __init__(self, cfg: ExpertConfig | None = None) -> None:
@@ -60,7 +61,8 @@ class Expert:
         if self.fields is not None and self.fields.shape != (b, *self._field_shape(env)):
             self.fields = None  # another batch, arena or target count: every route anew
         new = env.steps == 0
-        self.previous = _f64(env.commands[0])
+        flown = env.vehicle.velocity if self.cfg.previous == "velocity" else env.commands[0]
+        self.previous = _f64(flown)
         self.previous[new] = np.nan
         self._route(env, np.ones(b, bool) if self.fields is None else new)
         command, _, worst = self._run(env, np.full((b, 3), np.nan))

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dnav_ros.config import to_dict
+from dnav_ros.config import from_dict, to_dict
 from dnav_ros.expert import Expert, ExpertConfig
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation, observation_shapes
@@ -103,6 +103,17 @@ def label_weights(tcfg: TrainConfig, clearance: np.ndarray, collision_radius: fl
     span = max(tcfg.dagger_near_distance - collision_radius, 1e-6)
     near = np.clip((tcfg.dagger_near_distance - clearance) / span, 0.0, 1.0)
     return torch.from_numpy(1.0 + tcfg.dagger_near_weight * near).float()
+
+
+def expert_config(tcfg: TrainConfig, pcfg: PerceptionConfig) -> ExpertConfig:
+    """The teacher: ExpertConfig's defaults seeing what the student's sensing radius covers
+    (and the static map's route), then the fields of the ``tcfg.expert`` YAML file."""
+    values = {"visible_radius": pcfg.sensing_radius}
+    if tcfg.expert:
+        import yaml
+
+        values.update(yaml.safe_load(Path(tcfg.expert).read_text()) or {})
+    return from_dict(ExpertConfig, values, where=tcfg.expert)
 
 
 def beta(tcfg: TrainConfig, labels: int) -> float:
@@ -184,11 +195,10 @@ def imitate(
             group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
     envs = tcfg.envs // len(names)
-    # Each scenario of a mixture its own simulator and teacher (seeded apart); the teacher sees
-    # what the student's sensing radius covers (and the static map's route).
+    # Each scenario of a mixture its own simulator and teacher (seeded apart).
     parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
                                 tcfg.seed + counters["step"] + 100_003 * k, device="cpu"),
-                   Expert(ExpertConfig(visible_radius=pcfg.sensing_radius)))
+                   Expert(expert_config(tcfg, pcfg)))
              for k, name in enumerate(names)]
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
     gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
