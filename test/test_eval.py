@@ -53,6 +53,28 @@ def test_untrained_rows_are_reported_not_filled(tmp_path):
     assert "Top-six" not in again and again.count(NOTES) == 1
 
 
+def test_each_measured_table_gets_a_success_rate_figure(tmp_path):
+    def measured(table, label, scenario, sr):
+        stat = {"mean": sr, "std": 0.05}
+        return {"table": table, "label": label, "scenario": scenario, "status": "measured",
+                "episodes": 100, "seeds": [0, 1, 2], "success": stat, "collision": stat,
+                "mean_speed": stat, "crossed": stat}
+
+    results = [measured("I", "D-Nav", "dense_static", 0.6),
+               measured("I", "APF", "dense_static", 0.1),
+               measured("I", "D-Nav", "medium_dynamic", 0.5),
+               {"table": "III", "label": "Top-6", "scenario": "medium_dynamic",
+                "status": NOT_TRAINED}]
+    out = tmp_path / "results.md"
+    write_markdown(results, out)
+    text = out.read_text()
+    figure = tmp_path / "results_table_I.png"
+    assert figure.read_bytes().startswith(b"\x89PNG") and figure.stat().st_size > 5000
+    assert "(results_table_I.png)" in text
+    # A table with nothing measured has no figure to show.
+    assert not (tmp_path / "results_table_III.png").exists() and "table_III.png" not in text
+
+
 def test_shipped_base_model_reaches_the_goal_in_an_easy_preset():
     """`dnav eval` on the shipped model, a handful of episodes in the (roofless) empty arena."""
     import subprocess

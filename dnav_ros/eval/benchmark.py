@@ -21,6 +21,7 @@ from dnav_ros.eval.evaluate import (
     model_controller,
     scenario_for_eval,
 )
+from dnav_ros.eval.plots import table_figure
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.export import load_policy, resolve_model
 
@@ -127,6 +128,8 @@ def fmt(result: dict, key: str) -> str:
 
 
 def write_markdown(results: list[dict], path: Path) -> None:
+    """The tables as Markdown at ``path``, a success-rate figure per table beside it
+    (``<stem>_table_<I|II|III>.png``), the hand-written notes after :data:`NOTES` kept."""
     header = {
         "I": ("Table I — all scenarios", ("success", "collision", "mean_speed"),
               ("SR", "CR", "Vel (m/s)")),
@@ -148,7 +151,11 @@ def write_markdown(results: list[dict], path: Path) -> None:
         rows = [r for r in results if r["table"] == table]
         if not rows:
             continue
-        lines += [f"## {title}", "", "| Method | Scenario | runs | " + " | ".join(names) + " |",
+        lines += [f"## {title}", ""]
+        figure = path.with_name(f"{path.stem}_table_{table}.png")
+        if table_figure(results, table, title, figure):
+            lines += [f"![{title}: success rate per method]({figure.name})", ""]
+        lines += ["| Method | Scenario | runs | " + " | ".join(names) + " |",
                   "|---|---|---|" + "---|" * len(names)]
         for r in rows:
             if r["status"] == "measured":
