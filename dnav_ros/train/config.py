@@ -63,13 +63,13 @@ class TrainConfig:
     dagger_updates_per_label: float = 2.0
     dagger_batch: int = 512
     dagger_learning_rate: float = 3e-4
+    # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
+    # with the visible radius = the student's sensing radius).
+    expert: str = ""
     # Labels near obstacles weigh more in the fit: weight 1 + dagger_near_weight * (1 at the
     # collision distance, falling linearly to 0 at dagger_near_distance m from the nearest true
     # surface). Most labels are open-air cruising that the student already matches; the few
     # ticks before a collision carry the avoidance it gets wrong. 0: every label weighs 1.
-    # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
-    # with the visible radius = the student's sensing radius).
-    expert: str = ""
     dagger_near_weight: float = 0.0
     dagger_near_distance: float = 1.5
     # torch.compile the network for the learner's forward and backward passes (PPO and DAgger;
