@@ -20,11 +20,11 @@ install: $(STAMP)
 
 # The main job: sim_bridge and navigator as two processes over DDS (shared memory, localhost
 # discovery) fly a medium_dynamic episode with the shipped model; outcome, timings and a
-# top-down trajectory PNG. Seed 0: the first from 0 up that the model flies to the goal.
+# top-down trajectory PNG. Seed 2: the first from 0 up that the model flies to the goal.
 demo: install
 	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && \
 	  FASTDDS_BUILTIN_TRANSPORTS=SHM ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	  $(VENV)/bin/dnav demo-flight --scenario medium_dynamic --seed 0 --out demo_flight.png'
+	  $(VENV)/bin/dnav demo-flight --scenario medium_dynamic --seed 2 --out demo_flight.png'
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dnav_ros test launch setup.py

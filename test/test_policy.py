@@ -164,3 +164,14 @@ def test_training_can_start_from_an_exported_model(tmp_path):
     inputs = example_inputs(shipped.perception, batch=4)
     with torch.no_grad():
         assert torch.equal(DeterministicActor(rebuilt.eval())(*inputs), shipped.module(*inputs))
+
+
+def test_sidecar_is_strict_json(tmp_path):
+    """A rate training had no episodes for (NaN) is written as null, so any JSON reader, not
+    only Python's, can read the sidecar."""
+    metadata = {"expert_success_rate": float("nan"), "runs": [{"loss": float("inf")}], "sr": 0.5}
+    export_policy(network(seed=1), PCFG, NCFG, tmp_path / "m.pt", onnx=False, metadata=metadata)
+    text = (tmp_path / "m.json").read_text()
+    sidecar = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the sidecar"))
+    assert sidecar["metadata"] == {"expert_success_rate": None, "runs": [{"loss": None}],
+                                   "sr": 0.5}

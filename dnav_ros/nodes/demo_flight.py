@@ -154,9 +154,10 @@ def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, l
     ax.set_title(f"{record.get('scenario')} seed {record.get('seed')}: {record.get('outcome')} "
                  f"in {record.get('time_s')} s, min distance {dist} m\nmodel: {label}",
                  fontsize=10)
-    ax.legend(loc="lower left")
+    # Below the map: inside it the legend would hide whatever lies in its corner (the goal).
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.06), ncol=5, fontsize=8)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
+    fig.savefig(out, dpi=90, bbox_inches="tight")
     plt.close(fig)
     return out

@@ -8,6 +8,7 @@ silent shape mismatch (the most common failure reported by NavRL users).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -124,7 +125,7 @@ def export_policy(
         },
         "output": "action: [B,3] in [-1,1], goal-aligned velocity / max_speed",
         "torch_version": torch.__version__,
-        "metadata": metadata or {},
+        "metadata": _strict_json(metadata or {}),
     }
     if onnx:
         onnx_path = path.with_suffix(".onnx")
@@ -143,7 +144,7 @@ def export_policy(
         sidecar["onnx"] = onnx_path.name
         written["onnx"] = onnx_path
     sidecar_file = sidecar_path(path)
-    sidecar_file.write_text(json.dumps(sidecar, indent=2) + "\n")
+    sidecar_file.write_text(json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
     written["sidecar"] = sidecar_file
     return written
 
@@ -222,3 +223,15 @@ def load_policy(
         # (measured, batch of one).
         module = torch.jit.freeze(module)
     return LoadedPolicy(module, pcfg, ncfg, sidecar, path)
+
+
+def _strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float as ``None``: training records a rate it has no
+    episodes for as NaN, which strict JSON readers (and other languages' parsers) reject."""
+    if isinstance(value, dict):
+        return {key: _strict_json(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict_json(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
