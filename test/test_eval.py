@@ -5,7 +5,16 @@ import json
 import torch
 
 from dnav_ros.eval.baselines import PotentialField
-from dnav_ros.eval.benchmark import NOT_TRAINED, NOTES, Row, run_row, write_markdown
+from dnav_ros.eval.benchmark import (
+    NOT_MEASURED,
+    NOT_TRAINED,
+    NOTES,
+    Row,
+    protocol,
+    run_benchmark,
+    run_row,
+    write_markdown,
+)
 from dnav_ros.eval.evaluate import evaluate, scenario_for_eval
 from dnav_ros.perception import PerceptionConfig
 from dnav_ros.train.config import EVAL_SEED_BASE, TrainConfig
@@ -37,9 +46,9 @@ def test_each_env_counts_its_first_episode_only():
 
 
 def test_untrained_rows_are_reported_not_filled(tmp_path):
-    row = Row("III", "Top-6", "medium_dynamic", model="builtin:no_such_model")
-    result = run_row(row, episodes=1, seeds=[0])
-    assert result["status"] == NOT_TRAINED
+    row = Row("III", "Top-6", "medium_dynamic", variant="dnav_top6")
+    result = run_row(row, episodes=1, seeds=[0], models=tmp_path / "no_models_yet")
+    assert result["status"] == NOT_TRAINED and result["model"] == "variant:dnav_top6"
     out = tmp_path / "results.md"
     write_markdown([result], out)
     text = out.read_text()
@@ -90,3 +99,32 @@ def test_shipped_base_model_reaches_the_goal_in_an_easy_preset():
     assert result["success_rate"] >= 0.75  # 30 of 30 held-out episodes when it shipped
     assert set(result) >= {"success_rate", "collision_rate", "timeout_rate", "mean_speed",
                            "cross_rate", "seed"}
+
+
+def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_path):
+    """The tables are rebuilt from the recorded measurements: every row of the protocol
+    appears; a figure counts only for the model that flies the row now."""
+    def measured(label, scenario, model, sr):
+        stat = {"mean": sr, "std": 0.0}
+        return {"table": "II", "label": label, "scenario": scenario, "model": model,
+                "status": "measured", "episodes": 100, "seeds": [0], "success": stat,
+                "collision": stat, "crossed": stat, "mean_speed": stat}
+
+    out = tmp_path / "results.md"
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "dnav_ring_full.pt").touch()  # trained, not measured yet
+    out.with_suffix(".jsonl").write_text("\n".join(json.dumps(r) for r in (
+        measured("+ Way-goal", "ring_crossing", "builtin:dnav_base", 0.68),  # the old model
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.5),
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.7),
+    )) + "\n")
+    results = run_benchmark([], episodes=1, seeds=[0], out=out, models=models)
+    assert len(results) == len(protocol())
+    status = {r["label"]: r for r in results if r["table"] == "II"}
+    assert status["+ Way-goal"]["status"] == NOT_TRAINED
+    assert status["Full (way-goal and R_cross)"]["status"] == NOT_MEASURED
+    assert status["D-Nav mission model (shipped)"]["success"]["mean"] == 0.7  # the latest
+    text = out.read_text()
+    assert "| + Way-goal | ring_crossing | — | *not trained yet* |" in text
+    assert "0.68" not in text and f"*{NOT_MEASURED}*" in text

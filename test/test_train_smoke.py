@@ -171,6 +171,14 @@ def test_training_draws_roofs_that_the_evaluation_presets_lack():
     assert mission.world == replace(ring.world, ceiling_probability=0.5)
     with pytest.raises(ValueError, match="ceiling"):
         training_scenario(TrainConfig(ceiling_probability=2.0))
+    # Table II's ablation switches turn the mission stage's parts off, one at a time, and
+    # cannot turn on what a scenario lacks.
+    no_way_goal = training_scenario(TrainConfig(stage="mission", way_goal=False))
+    assert not no_way_goal.way_goal and no_way_goal.reward.crossing
+    no_cross = training_scenario(TrainConfig(stage="mission", cross_reward=False))
+    assert no_cross.way_goal and not no_cross.reward.crossing
+    assert no_cross.reward == replace(ring.reward, crossing=False)
+    assert not training_scenario(TrainConfig(way_goal=True, cross_reward=True)).way_goal
 
 
 def test_success_pays_the_learner_the_value_of_holding_at_the_goal():

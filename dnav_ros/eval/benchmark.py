@@ -1,7 +1,9 @@
 """``dnav benchmark``: the paper's Tables I-III in this simulator, mean +- std over seeds.
 
 Every number is measured by :func:`dnav_ros.eval.evaluate.evaluate`; a row whose model was not
-trained is printed as such, never filled in.
+trained is printed as such, never filled in. The shipped models are package models
+(``builtin:``); the ablations' variants (``dnav_ros.train.variants``) are trained by
+``dnav benchmark --train ROW`` into a models folder outside the package.
 """
 
 from __future__ import annotations
@@ -23,10 +25,15 @@ from dnav_ros.eval.evaluate import (
 )
 from dnav_ros.eval.plots import table_figure
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.policy.export import load_policy, resolve_model
+from dnav_ros.policy.export import load_policy
+
+# Where `dnav benchmark --train` exports the variants (gitignored: results artefacts, not part
+# of the package).
+VARIANT_MODELS = Path("results/models")
 
 SCENARIOS = ("dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic")
 NOT_TRAINED = "not trained yet"
+NOT_MEASURED = "not measured yet"
 NOTES = "<!-- hand-written notes below: dnav benchmark keeps them -->"
 # The privileged planner: sees the simulator's ground truth (within r_s, or all of it).
 EXPERT = "Expert (privileged, not deployable)"
@@ -38,66 +45,98 @@ class Row:
     table: str
     label: str
     scenario: str
-    model: str | None = None  # model spec, or None for a baseline
+    model: str | None = None  # a shipped model's spec
     baseline: str | None = None
+    variant: str | None = None  # a trained variant (dnav_ros.train.variants.VARIANTS)
     way_goal: bool | None = None  # override the scenario's way-goal targets
     odom_noise: float | None = None
     range_noise: float | None = None
 
+    @property
+    def spec(self) -> str:
+        """What flies the row, as recorded with its result."""
+        if self.variant is not None:
+            return f"variant:{self.variant}"
+        return self.model or f"baseline:{self.baseline}"
+
 
 def protocol() -> list[Row]:
+    """Every row of Tables I-III. The ablations and the comparator they are measured against
+    (``dnav_pipeline``: the unchanged network) are variants trained by one pipeline; the
+    shipped models have their own rows."""
     rows: list[Row] = []
     for scenario in SCENARIOS:
-        rows.append(Row("I", "D-Nav", scenario, model="builtin:dnav_base"))
-        rows.append(Row("I", "APF (reactive, same cloud)", scenario, baseline="apf"))
-        rows.append(Row("I", EXPERT, scenario, baseline="expert"))
-        rows.append(Row("I", EXPERT_OMNISCIENT, scenario, baseline="expert_omniscient"))
-        rows.append(Row("I", "Global-only temporal depth (FHD-style)", scenario,
-                        model="builtin:dnav_global_only"))
-        rows.append(Row("I", "Single frame (no history)", scenario,
-                        model="builtin:dnav_single_frame"))
+        rows += [
+            Row("I", "D-Nav", scenario, model="builtin:dnav_base"),
+            Row("I", "APF (reactive, same cloud)", scenario, baseline="apf"),
+            Row("I", EXPERT, scenario, baseline="expert"),
+            Row("I", EXPERT_OMNISCIENT, scenario, baseline="expert_omniscient"),
+            Row("I", "D-Nav, ablation pipeline", scenario, variant="dnav_pipeline"),
+            Row("I", "Global-only temporal depth (FHD-style)", scenario,
+                variant="dnav_global_only"),
+            Row("I", "Single frame (no history)", scenario, variant="dnav_single_frame"),
+        ]
     rows += [
-        Row("II", "Base (goal only)", "ring_crossing", model="builtin:dnav_base", way_goal=False),
-        Row("II", "+ Way-goal", "ring_crossing", model="builtin:dnav_base", way_goal=True),
-        Row("II", "+ R_cross", "ring_crossing", model="builtin:dnav_cross_only"),
-        Row("II", "Full (mission stage)", "ring_crossing", model="builtin:dnav_mission"),
+        # Table II's four rows are stage-2 fine-tunes of one student; evaluated with the
+        # way-goal state as they were trained.
+        Row("II", "Base (goal only)", "ring_crossing", variant="dnav_ring_base", way_goal=False),
+        Row("II", "+ Way-goal", "ring_crossing", variant="dnav_ring_way_goal", way_goal=True),
+        Row("II", "+ R_cross", "ring_crossing", variant="dnav_ring_cross", way_goal=False),
+        Row("II", "Full (way-goal and R_cross)", "ring_crossing", variant="dnav_ring_full",
+            way_goal=True),
+        Row("II", "D-Nav mission model (shipped)", "ring_crossing",
+            model="builtin:dnav_mission"),
         Row("II", EXPERT, "ring_crossing", baseline="expert"),
         Row("II", EXPERT_OMNISCIENT, "ring_crossing", baseline="expert_omniscient"),
-        Row("III", "Global only", "medium_dynamic", model="builtin:dnav_global_only"),
-        Row("III", "Local only", "medium_dynamic", model="builtin:dnav_local_only"),
-        Row("III", "Top-1", "medium_dynamic", model="builtin:dnav_top1"),
-        Row("III", "Top-3 (D-Nav)", "medium_dynamic", model="builtin:dnav_base"),
-        Row("III", "Top-6", "medium_dynamic", model="builtin:dnav_top6"),
-        Row("III", "History 6", "medium_dynamic", model="builtin:dnav_history6"),
-        Row("III", "Odometry noise 0.3 m", "medium_dynamic", model="builtin:dnav_base",
-            odom_noise=0.3),
-        Row("III", "Range noise 0.3 m", "medium_dynamic", model="builtin:dnav_base",
-            range_noise=0.3),
+        Row("III", "Global only", "medium_dynamic", variant="dnav_global_only"),
+        Row("III", "Local only", "medium_dynamic", variant="dnav_local_only"),
+        Row("III", "Top-1", "medium_dynamic", variant="dnav_top1"),
+        Row("III", "Top-3 (D-Nav, ablation pipeline)", "medium_dynamic",
+            variant="dnav_pipeline"),
+        Row("III", "Top-6", "medium_dynamic", variant="dnav_top6"),
+        Row("III", "History 6", "medium_dynamic", variant="dnav_history6"),
+        Row("III", "Odometry noise 0.3 m (shipped D-Nav)", "medium_dynamic",
+            model="builtin:dnav_base", odom_noise=0.3),
+        Row("III", "Range noise 0.3 m (shipped D-Nav)", "medium_dynamic",
+            model="builtin:dnav_base", range_noise=0.3),
     ]
     return rows
 
 
-def controller_for(row: Row) -> tuple[Controller | Privileged, PerceptionConfig] | None:
-    """The row's controller, or None when its model has not been trained/shipped."""
+def select_rows(tables: tuple[str, ...], only: list[str] | None = None,
+                variants_only: bool = False) -> list[Row]:
+    """The protocol's rows of ``tables`` whose label contains one of ``only`` (all: None);
+    ``variants_only``: of those, the rows a trained variant flies."""
+    return [row for row in protocol()
+            if row.table in tables and (not only or any(s in row.label for s in only))
+            and (row.variant is not None or not variants_only)]
+
+
+def controller_for(
+    row: Row, models: Path = VARIANT_MODELS,
+) -> tuple[Controller | Privileged, PerceptionConfig] | None:
+    """The row's controller, or None when its model has not been trained (a variant not yet
+    exported into ``models``)."""
     if row.baseline is not None:
         # The APF reads only the current depth grid, the expert no observation at all: one
         # frame, one bin (3x less perception).
         pcfg = PerceptionConfig(history=1, top_k=1)
         return make_baseline(row.baseline, pcfg), pcfg
-    assert row.model is not None
-    try:
-        resolve_model(row.model)
-    except FileNotFoundError:
-        return None
-    policy = load_policy(row.model)
+    if row.variant is not None:
+        path = models / f"{row.variant}.pt"
+        if not path.exists():
+            return None
+        policy = load_policy(path)
+    else:
+        policy = load_policy(row.model)
     return model_controller(policy.module), policy.perception
 
 
 def run_row(row: Row, episodes: int, seeds: list[int],
-            log: Callable[[str], None] = print) -> dict:
-    made = controller_for(row)
+            log: Callable[[str], None] = print, models: Path = VARIANT_MODELS) -> dict:
+    made = controller_for(row, models)
     result = {"table": row.table, "label": row.label, "scenario": row.scenario,
-              "model": row.model or f"baseline:{row.baseline}"}
+              "model": row.spec}
     if made is None:
         return {**result, "status": NOT_TRAINED}
     controller, pcfg = made
@@ -144,7 +183,8 @@ def write_markdown(results: list[dict], path: Path) -> None:
         "Generated by `dnav benchmark`: mean ± std over evaluation seeds (column *runs*: "
         "episodes x seeds) on held-out worlds of this project's simulator (evaluation seeds "
         "never overlap training seeds). "
-        f"Rows marked *{NOT_TRAINED}* have no trained model yet: nothing is filled in for them.",
+        f"Rows marked *{NOT_TRAINED}* have no trained model yet, *{NOT_MEASURED}* one not "
+        "measured since it was trained: nothing is filled in for them.",
         "",
     ]
     for table, (title, keys, names) in header.items():
@@ -162,7 +202,7 @@ def write_markdown(results: list[dict], path: Path) -> None:
                 runs = f"{r['episodes']} x {len(r['seeds'])}"
                 cells = [fmt(r, k) for k in keys]
             else:
-                runs, cells = "—", [f"*{NOT_TRAINED}*"] + ["—"] * (len(keys) - 1)
+                runs, cells = "—", [f"*{r['status']}*"] + ["—"] * (len(keys) - 1)
             lines.append(
                 f"| {r['label']} | {r['scenario']} | {runs} | " + " | ".join(cells) + " |"
             )
@@ -176,30 +216,38 @@ def write_markdown(results: list[dict], path: Path) -> None:
 
 
 def run_benchmark(
+    rows: list[Row],
     episodes: int,
     seeds: list[int],
     out: Path,
-    tables: tuple[str, ...],
-    only: list[str] | None = None,
+    models: Path = VARIANT_MODELS,
 ) -> list[dict]:
-    """Run the protocol's rows (of ``tables``; ``only``: rows whose label contains one of
-    these strings), append each result to ``out``'s .jsonl as it is measured, and rewrite
-    ``out`` from every row recorded there (the latest measurement of each row wins), so that
-    the protocol can be run in pieces, in parallel processes."""
+    """Measure ``rows``, append each measurement to ``out``'s .jsonl, and rewrite ``out`` with
+    every row of the protocol from what is recorded there (the latest measurement of each row
+    wins), so that the protocol can be run in pieces, in parallel processes. A measurement
+    counts only while its row is flown by the same model (a row now flown by a trained variant
+    drops the shipped model's old figures); a row with none is marked not trained (a variant
+    not in ``models``) or not measured."""
     jsonl = out.with_suffix(".jsonl")
     jsonl.parent.mkdir(parents=True, exist_ok=True)
-    for row in protocol():
-        if row.table not in tables or (only and not any(s in row.label for s in only)):
-            continue
-        result = run_row(row, episodes, seeds)
-        with open(jsonl, "a") as fh:
-            fh.write(json.dumps(result) + "\n")
-    latest: dict[tuple[str, str, str], dict] = {}
-    for line in jsonl.read_text().splitlines():
+    for row in rows:
+        result = run_row(row, episodes, seeds, models=models)
+        if result["status"] == "measured":
+            with open(jsonl, "a") as fh:
+                fh.write(json.dumps(result) + "\n")
+    recorded = {}
+    for line in jsonl.read_text().splitlines() if jsonl.exists() else []:
         result = json.loads(line)
-        latest[(result["table"], result["label"], result["scenario"])] = result
-    order = {(r.table, r.label, r.scenario): i for i, r in enumerate(protocol())}
-    results = sorted(latest.values(), key=lambda r: order.get(
-        (r["table"], r["label"], r["scenario"]), len(order)))
+        if result["status"] == "measured":
+            key = (result["table"], result["label"], result["scenario"], result["model"])
+            recorded[key] = result
+    results = []
+    for row in protocol():
+        found = recorded.get((row.table, row.label, row.scenario, row.spec))
+        if found is None:
+            missing = row.variant is not None and not (models / f"{row.variant}.pt").exists()
+            found = {"table": row.table, "label": row.label, "scenario": row.scenario,
+                     "model": row.spec, "status": NOT_TRAINED if missing else NOT_MEASURED}
+        results.append(found)
     write_markdown(results, out)
     return results

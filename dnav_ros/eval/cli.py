@@ -49,6 +49,15 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     bm.add_argument("--tables", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"])
     bm.add_argument("--only", nargs="+", help="rows whose label contains one of these")
     bm.add_argument("--out", default="docs/results.md")
+    bm.add_argument("--train", nargs="+", metavar="ROW",
+                    help="first train the variants of the rows whose label contains one of "
+                    "these (resumes where a previous run stopped), then measure those rows")
+    bm.add_argument("--pipeline", default="config/pipeline.yaml",
+                    help="the training recipe of every variant (--train)")
+    bm.add_argument("--models", default="results/models",
+                    help="folder of the trained variants' models (written by --train)")
+    bm.add_argument("--work", default="results/runs",
+                    help="the variants' training runs (--train; checkpoints, logs)")
     bm.set_defaults(func=_benchmark)
 
     d = sub.add_parser("demo", help="run the perception + policy pipeline and print actions")
@@ -79,9 +88,11 @@ def _eval(args: argparse.Namespace) -> int:
               baseline=args.baseline,
               way_goal=None if args.way_goal is None else args.way_goal == "on",
               odom_noise=args.odom_noise, range_noise=args.range_noise)
-    result = run_row(row, args.episodes, [args.seed], log=lambda s: print(s, file=sys.stderr))
-    if result["status"] != "measured":
-        print(f"dnav eval: {args.model}: {result['status']}", file=sys.stderr)
+    try:
+        result = run_row(row, args.episodes, [args.seed],
+                         log=lambda s: print(s, file=sys.stderr))
+    except FileNotFoundError as missing:
+        print(f"dnav eval: {missing}", file=sys.stderr)
         return 2
     line = {
         "scenario": args.scenario,
@@ -100,11 +111,29 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _benchmark(args: argparse.Namespace) -> int:
+    import sys
     from pathlib import Path
 
-    from dnav_ros.eval.benchmark import run_benchmark
+    from dnav_ros.eval.benchmark import run_benchmark, select_rows
 
-    run_benchmark(args.episodes, args.seeds, Path(args.out), tuple(args.tables), args.only)
+    tables, models = tuple(args.tables), Path(args.models)
+    if args.train:
+        from dnav_ros.train.variants import Interrupted, train_variant
+
+        rows = select_rows(tables, args.train, variants_only=True)
+        if not rows:
+            print(f"dnav benchmark --train: no trained row of tables {' '.join(tables)} "
+                  f"matches {args.train}", file=sys.stderr)
+            return 2
+        try:
+            for name in dict.fromkeys(row.variant for row in rows):
+                train_variant(name, args.pipeline, Path(args.work), models)
+        except Interrupted as stop:
+            print(f"dnav benchmark: {stop}", file=sys.stderr)
+            return 130
+    else:
+        rows = select_rows(tables, args.only)
+    run_benchmark(rows, args.episodes, args.seeds, Path(args.out), models)
     print(f"wrote {args.out}")
     return 0
 

@@ -49,6 +49,11 @@ class TrainConfig:
     # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
     # low indoor halls must still work, so some episodes have one.
     ceiling_probability: float = 0.3
+    # Table II's ablations of the mission stage: False turns off the scenario's way-goal
+    # targets (Sec. III.E: the policy sees only the final goal) or its R_cross (eq. 14). Neither
+    # turns on what the scenario does not define.
+    way_goal: bool = True
+    cross_reward: bool = True
     threads: int = 1  # torch/numba threads: on a shared 2-core machine more threads spin and
     # thrash (observed here: a 64-env observation 27x slower with 2 OpenMP threads under load)
     # Simulator worker processes (sim/parallel.py, CPU only), each a NavEnv of envs / sim_workers

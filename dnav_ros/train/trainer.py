@@ -185,9 +185,15 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
 def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
     """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario (or
     ``name``, one of a mixture's) as its YAML defines it -- ring_crossing's turns on the way-goal
-    targets and R_cross (eq. 14) -- with roofs drawn with ``tcfg.ceiling_probability``."""
+    targets and R_cross (eq. 14), which ``tcfg.way_goal`` / ``tcfg.cross_reward`` may turn off
+    -- with roofs drawn with ``tcfg.ceiling_probability``."""
     sim = load_scenario(name or tcfg.scenario_name)
-    return replace(sim, world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability))
+    return replace(
+        sim,
+        way_goal=sim.way_goal and tcfg.way_goal,
+        reward=replace(sim.reward, crossing=sim.reward.crossing and tcfg.cross_reward),
+        world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability),
+    )
 
 
 def build(

@@ -1,0 +1,37 @@
+# The recipe of every trained row of docs/results.md. `dnav benchmark --train ROW` runs these
+# stages for the row's variant, each a `dnav train` run (TrainConfig fields, as `dnav train
+# --config` reads them): the first from a freshly initialised network, the mission stage from
+# the first one's student. Relative paths are read from this file's folder. Changing a number
+# here changes every row: retrain them all.
+
+# Stage 1: DAgger from the privileged expert over the four Table I scenarios at once (64 envs
+# each), the expert flying a share of the episodes that decays to 0 over the first 300 k
+# labels. 12,000 steps x 256 envs = 3.07 M labels (~50 min at ~1,000 labels/s on 2 cores).
+imitate:
+  stage: imitate
+  scenario: dense_static,simple_dynamic,medium_dynamic,complex_dynamic
+  envs: 256
+  timesteps: 12000
+  seed: 7
+  threads: 1
+  dagger_beta_labels: 300000
+  dagger_updates_per_label: 2.0
+  dagger_learning_rate: 2.0e-4
+  expert: expert_observable.yaml
+  dagger_near_weight: 4.0
+  dagger_near_distance: 1.5
+
+# Stage 2, Table II's rows only (Sec. III.F): PPO with R_func on ring_crossing, from the
+# stage-1 student. The critic learns alone for the first 320 steps (82 k env-steps) so that
+# its first advantages do not wreck the distilled actor; a lower learning rate than stage 1's
+# paper value for the same reason. 4,000 steps x 256 envs = 1.02 M env-steps.
+mission:
+  stage: mission
+  envs: 256
+  timesteps: 4000
+  seed: 11
+  threads: 1
+  sim_workers: 2
+  learning_rate: 1.0e-4
+  value_clip: 10.0
+  critic_warmup_steps: 320

@@ -1,0 +1,129 @@
+"""The trained rows of Tables I-III: their variants build, export and load with their switches,
+and `dnav benchmark --train ROW` trains (resuming, sharing a first stage) and measures them."""
+
+import json
+
+import pytest
+import yaml
+
+from dnav_ros.cli import main
+from dnav_ros.config import ConfigError, to_dict
+from dnav_ros.eval.benchmark import protocol, select_rows
+from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.export import example_inputs, export_policy, load_checkpoint, load_policy
+from dnav_ros.train.variants import (
+    DEFAULT_PIPELINE,
+    VARIANTS,
+    _fresh_network,
+    load_pipeline,
+    stage_owner,
+)
+
+
+def test_every_trained_row_has_a_variant_and_every_variant_a_row():
+    used = {row.variant for row in protocol() if row.variant is not None}
+    assert used == set(VARIANTS)
+    # Rows of one variant are measured after training it once (Global only is in I and III).
+    rows = select_rows(("I", "III"), ["Global"], variants_only=True)
+    assert {row.variant for row in rows} == {"dnav_global_only"} and len(rows) == 5
+    # The shipped model's rows are not variants: --train "D-Nav" trains only the comparator.
+    assert {r.variant for r in select_rows(("I",), ["D-Nav"], variants_only=True)} == {
+        "dnav_pipeline"}
+    assert {r.model for r in select_rows(("I",), ["D-Nav"]) if r.variant is None} == {
+        "builtin:dnav_base"}
+
+
+def test_table_two_variants_share_one_student_and_switch_only_the_mission_stage():
+    ring = [v for v in VARIANTS.values() if v.mission]
+    assert len(ring) == 4 and {stage_owner(v) for v in ring} == {"dnav_pipeline"}
+    assert {(v.way_goal, v.cross_reward) for v in ring} == {
+        (False, False), (True, False), (False, True), (True, True)}
+    # Every other shape trains its own first stage.
+    others = [v for v in VARIANTS.values() if not v.mission]
+    assert [stage_owner(v) for v in others] == [v.name for v in others]
+    # Evaluated as trained: the way-goal state on exactly for the variants trained with it.
+    for row in select_rows(("II",), None, variants_only=True):
+        assert row.way_goal == VARIANTS[row.variant].way_goal, row.label
+
+
+@pytest.mark.parametrize("name", [n for n, v in VARIANTS.items() if not v.mission])
+def test_each_variant_builds_exports_and_loads_with_its_switches(tmp_path, name):
+    variant = VARIANTS[name]
+    tcfg = load_pipeline()["imitate"]
+    init = _fresh_network(variant, tcfg, tmp_path)
+    _, pcfg, ncfg, extra = load_checkpoint(init)
+    assert extra == {"variant": name}
+    assert ncfg == NetworkConfig(**variant.network)
+    for key, value in variant.perception.items():
+        assert getattr(pcfg, key) == value
+    differ = {k for k, v in to_dict(pcfg).items() if v != getattr(PerceptionConfig(), k)}
+    assert differ <= set(variant.perception)
+    # The sidecar carries the switches (the navigator checks a deployment against them).
+    network, *_ = load_checkpoint(init)
+    export_policy(network, pcfg, ncfg, tmp_path / f"{name}.pt", onnx=False)
+    policy = load_policy(tmp_path / f"{name}.pt")
+    assert policy.perception == pcfg and policy.network == ncfg
+    assert policy.module(*example_inputs(pcfg, batch=2)).shape == (2, 3)
+
+
+def test_the_shipped_pipeline_parses_and_names_an_existing_teacher(tmp_path):
+    stages = load_pipeline(DEFAULT_PIPELINE)
+    assert set(stages) == {"imitate", "mission"}
+    assert stages["imitate"].stage == "imitate" and stages["mission"].stage == "mission"
+    assert len(stages["imitate"].scenario_names) == 4
+    with open(stages["imitate"].expert) as fh:  # read from the pipeline file's folder
+        assert yaml.safe_load(fh)
+    bad = tmp_path / "pipeline.yaml"
+    bad.write_text("imitate: {stage: imitate}\nfinetune: {stage: base}\n")
+    with pytest.raises(ConfigError, match="finetune"):
+        load_pipeline(bad)
+    bad.write_text("imitate: {stage: imitate, envz: 4}\n")
+    with pytest.raises(ConfigError, match="envz"):
+        load_pipeline(bad)
+
+
+def _pipeline(path, imitate_steps):
+    small = {"envs": 4, "rollouts": 2, "mini_batches": 2, "compile": False, "threads": 1,
+             "log_seconds": 0.0}
+    path.write_text(yaml.safe_dump({
+        "imitate": {"stage": "imitate", "scenario": "empty", "timesteps": imitate_steps,
+                    "dagger_buffer": 64, "dagger_batch": 8, "dagger_beta_labels": 8, **small},
+        "mission": {"stage": "mission", "timesteps": 4, "learning_epochs": 1,
+                    "critic_warmup_steps": 2, **small},
+    }))
+    return path
+
+
+def test_benchmark_train_trains_resumes_shares_and_measures_a_row(tmp_path, capsys):
+    work, models, out = tmp_path / "runs", tmp_path / "models", tmp_path / "results.md"
+    args = ["benchmark", "--work", str(work), "--models", str(models), "--out", str(out),
+            "--episodes", "1", "--seeds", "0"]
+    # Table II's "+ R_cross": stage 1 (DAgger, shared) then its own mission stage (PPO).
+    pipeline = _pipeline(tmp_path / "pipeline.yaml", imitate_steps=2)
+    assert main([*args, "--pipeline", str(pipeline), "--tables", "II", "--train", "+ R_cross"]) == 0
+    first = work / "dnav_pipeline" / "imitate" / "checkpoint.pt"
+    assert load_checkpoint(first)[3]["step"] == 2
+    mission = load_checkpoint(work / "dnav_ring_cross" / "mission" / "checkpoint.pt")[3]
+    assert mission["step"] == 4 and mission["train"]["cross_reward"]
+    assert not mission["train"]["way_goal"]
+    policy = load_policy(models / "dnav_ring_cross.pt")
+    stages = policy.sidecar["metadata"]["stages"]
+    assert [s["stage"] for s in stages] == ["imitate", "mission"]
+    [result] = [json.loads(x) for x in out.with_suffix(".jsonl").read_text().splitlines()]
+    assert result["model"] == "variant:dnav_ring_cross" and result["status"] == "measured"
+    assert "| + R_cross | ring_crossing | 1 x 1 |" in out.read_text()
+    # A longer first stage in the recipe: the same command resumes it (2 -> 3 steps) and the
+    # comparator of Table III flies the student it shares with Table II.
+    pipeline = _pipeline(pipeline, imitate_steps=3)
+    assert main([*args, "--pipeline", str(pipeline), "--tables", "III", "--train", "Top-3"]) == 0
+    assert load_checkpoint(first)[3]["step"] == 3
+    assert (models / "dnav_pipeline.pt").exists()
+    # Done stages are skipped, not retrained.
+    capsys.readouterr()
+    assert main([*args, "--pipeline", str(pipeline), "--tables", "III", "--train", "Top-3"]) == 0
+    assert "complete (3 steps)" in capsys.readouterr().out
+    # Both rows stay in the tables; a row no variant matches is an error, not a no-op.
+    text = out.read_text()
+    assert "| + R_cross |" in text and "| Top-3 (D-Nav, ablation pipeline) |" in text
+    assert main([*args, "--pipeline", str(pipeline), "--train", "no such row"]) == 2
