@@ -1,12 +1,13 @@
 # The recipe of every trained row of docs/results.md. `dnav benchmark --train ROW` runs these
-# stages for the row's variant, each a `dnav train` run (TrainConfig fields, as `dnav train
-# --config` reads them): the first from a freshly initialised network, the mission stage from
-# the first one's student. Relative paths are read from this file's folder. Changing a number
-# here changes every row: retrain them all.
+# stages for the row's variant, each a `dnav train` run of these TrainConfig fields: the first
+# from a freshly initialised network, the mission stage from the first one's student. A
+# relative `expert` path is read from this file's folder. Changing what a stage learns here
+# changes every row: the runs trained otherwise are refused until their folders are deleted.
 
 # Stage 1: DAgger from the privileged expert over the four Table I scenarios at once (64 envs
 # each), the expert flying a share of the episodes that decays to 0 over the first 300 k
-# labels. 12,000 steps x 256 envs = 3.07 M labels (~50 min at ~1,000 labels/s on 2 cores).
+# labels. 12,000 steps x 256 envs = 3.07 M labels (50-80 min at 700-1,100 labels/s, one
+# thread).
 imitate:
   stage: imitate
   scenario: dense_static,simple_dynamic,medium_dynamic,complex_dynamic

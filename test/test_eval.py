@@ -17,6 +17,7 @@ from dnav_ros.eval.benchmark import (
 )
 from dnav_ros.eval.evaluate import evaluate, scenario_for_eval
 from dnav_ros.perception import PerceptionConfig
+from dnav_ros.policy.export import model_fingerprint, resolve_model
 from dnav_ros.train.config import EVAL_SEED_BASE, TrainConfig
 
 
@@ -103,12 +104,15 @@ def test_shipped_base_model_reaches_the_goal_in_an_easy_preset():
 
 def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_path):
     """The tables are rebuilt from the recorded measurements: every row of the protocol
-    appears; a figure counts only for the model that flies the row now."""
-    def measured(label, scenario, model, sr):
+    appears; a figure counts only for the model file that flies the row now (or, for a
+    variant trained elsewhere, the latest recorded)."""
+    def measured(label, scenario, model, sr, sha=None):
         stat = {"mean": sr, "std": 0.0}
         return {"table": "II", "label": label, "scenario": scenario, "model": model,
-                "status": "measured", "episodes": 100, "seeds": [0], "success": stat,
-                "collision": stat, "crossed": stat, "mean_speed": stat}
+                "model_sha256": sha, "status": "measured", "episodes": 100, "seeds": [0],
+                "success": stat, "collision": stat, "crossed": stat, "mean_speed": stat}
+
+    mission = model_fingerprint(resolve_model("builtin:dnav_mission"))
 
     out = tmp_path / "results.md"
     models = tmp_path / "models"
@@ -116,8 +120,15 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
     (models / "dnav_ring_full.pt").touch()  # trained, not measured yet
     out.with_suffix(".jsonl").write_text("\n".join(json.dumps(r) for r in (
         measured("+ Way-goal", "ring_crossing", "builtin:dnav_base", 0.68),  # the old model
-        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.5),
-        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.7),
+        # Trained elsewhere (its model is not in this clone's models folder): kept.
+        measured("+ R_cross", "ring_crossing", "variant:dnav_ring_cross", 0.44, "fedcba9876543210"),
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.5,
+                 mission),
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.7,
+                 mission),
+        # A later measurement of an earlier file of the same name: not this model's figure.
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.9,
+                 "0123456789abcdef"),
     )) + "\n")
     results = run_benchmark([], episodes=1, seeds=[0], out=out, models=models)
     assert len(results) == len(protocol())
@@ -125,6 +136,7 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
     assert status["+ Way-goal"]["status"] == NOT_TRAINED
     assert status["Full (way-goal and R_cross)"]["status"] == NOT_MEASURED
     assert status["D-Nav mission model (shipped)"]["success"]["mean"] == 0.7  # the latest
+    assert status["+ R_cross"]["success"]["mean"] == 0.44
     text = out.read_text()
     assert "| + Way-goal | ring_crossing | — | *not trained yet* |" in text
-    assert "0.68" not in text and f"*{NOT_MEASURED}*" in text
+    assert "0.68" not in text and "0.90" not in text and f"*{NOT_MEASURED}*" in text

@@ -9,12 +9,9 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from dnav_ros.policy import load_checkpoint, load_policy
-from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig
 from dnav_ros.train.layout import ObservationLayout
 from dnav_ros.train.trainer import (
-    AGENT_STATE,
-    CHECKPOINT,
-    PROGRESS,
     build,
     compile_network,
     train,
@@ -178,7 +175,8 @@ def test_training_draws_roofs_that_the_evaluation_presets_lack():
     no_cross = training_scenario(TrainConfig(stage="mission", cross_reward=False))
     assert no_cross.way_goal and not no_cross.reward.crossing
     assert no_cross.reward == replace(ring.reward, crossing=False)
-    assert not training_scenario(TrainConfig(way_goal=True, cross_reward=True)).way_goal
+    plain = training_scenario(TrainConfig(way_goal=True, cross_reward=True))
+    assert not plain.way_goal and not plain.reward.crossing
 
 
 def test_success_pays_the_learner_the_value_of_holding_at_the_goal():

@@ -1,7 +1,11 @@
 """The trained rows of Tables I-III: their variants build, export and load with their switches,
 and `dnav benchmark --train ROW` trains (resuming, sharing a first stage) and measures them."""
 
+import fcntl
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -12,13 +16,9 @@ from dnav_ros.eval.benchmark import protocol, select_rows
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import example_inputs, export_policy, load_checkpoint, load_policy
-from dnav_ros.train.variants import (
-    DEFAULT_PIPELINE,
-    VARIANTS,
-    _fresh_network,
-    load_pipeline,
-    stage_owner,
-)
+from dnav_ros.train.variants import VARIANTS, fresh_network, load_pipeline, run_stage, stage_owner
+
+PIPELINE = Path(__file__).resolve().parents[1] / "config" / "pipeline.yaml"
 
 
 def test_every_trained_row_has_a_variant_and_every_variant_a_row():
@@ -50,9 +50,9 @@ def test_table_two_variants_share_one_student_and_switch_only_the_mission_stage(
 @pytest.mark.parametrize("name", [n for n, v in VARIANTS.items() if not v.mission])
 def test_each_variant_builds_exports_and_loads_with_its_switches(tmp_path, name):
     variant = VARIANTS[name]
-    tcfg = load_pipeline()["imitate"]
-    init = _fresh_network(variant, tcfg, tmp_path)
-    _, pcfg, ncfg, extra = load_checkpoint(init)
+    tcfg = load_pipeline(PIPELINE)["imitate"]
+    init = fresh_network(variant, tcfg, tmp_path)
+    network, pcfg, ncfg, extra = load_checkpoint(init)
     assert extra == {"variant": name}
     assert ncfg == NetworkConfig(**variant.network)
     for key, value in variant.perception.items():
@@ -60,7 +60,6 @@ def test_each_variant_builds_exports_and_loads_with_its_switches(tmp_path, name)
     differ = {k for k, v in to_dict(pcfg).items() if v != getattr(PerceptionConfig(), k)}
     assert differ <= set(variant.perception)
     # The sidecar carries the switches (the navigator checks a deployment against them).
-    network, *_ = load_checkpoint(init)
     export_policy(network, pcfg, ncfg, tmp_path / f"{name}.pt", onnx=False)
     policy = load_policy(tmp_path / f"{name}.pt")
     assert policy.perception == pcfg and policy.network == ncfg
@@ -68,7 +67,7 @@ def test_each_variant_builds_exports_and_loads_with_its_switches(tmp_path, name)
 
 
 def test_the_shipped_pipeline_parses_and_names_an_existing_teacher(tmp_path):
-    stages = load_pipeline(DEFAULT_PIPELINE)
+    stages = load_pipeline(PIPELINE)
     assert set(stages) == {"imitate", "mission"}
     assert stages["imitate"].stage == "imitate" and stages["mission"].stage == "mission"
     assert len(stages["imitate"].scenario_names) == 4
@@ -83,12 +82,13 @@ def test_the_shipped_pipeline_parses_and_names_an_existing_teacher(tmp_path):
         load_pipeline(bad)
 
 
-def _pipeline(path, imitate_steps):
+def _pipeline(path, imitate_steps, seed=7):
     small = {"envs": 4, "rollouts": 2, "mini_batches": 2, "compile": False, "threads": 1,
              "log_seconds": 0.0}
     path.write_text(yaml.safe_dump({
         "imitate": {"stage": "imitate", "scenario": "empty", "timesteps": imitate_steps,
-                    "dagger_buffer": 64, "dagger_batch": 8, "dagger_beta_labels": 8, **small},
+                    "seed": seed, "dagger_buffer": 64, "dagger_batch": 8,
+                    "dagger_beta_labels": 8, **small},
         "mission": {"stage": "mission", "timesteps": 4, "learning_epochs": 1,
                     "critic_warmup_steps": 2, **small},
     }))
@@ -97,11 +97,12 @@ def _pipeline(path, imitate_steps):
 
 def test_benchmark_train_trains_resumes_shares_and_measures_a_row(tmp_path, capsys):
     work, models, out = tmp_path / "runs", tmp_path / "models", tmp_path / "results.md"
+    pipeline = tmp_path / "pipeline.yaml"
     args = ["benchmark", "--work", str(work), "--models", str(models), "--out", str(out),
-            "--episodes", "1", "--seeds", "0"]
+            "--episodes", "1", "--seeds", "0", "--pipeline", str(pipeline), "--train"]
     # Table II's "+ R_cross": stage 1 (DAgger, shared) then its own mission stage (PPO).
-    pipeline = _pipeline(tmp_path / "pipeline.yaml", imitate_steps=2)
-    assert main([*args, "--pipeline", str(pipeline), "--tables", "II", "--train", "+ R_cross"]) == 0
+    _pipeline(pipeline, imitate_steps=2)
+    assert main([*args, "+ R_cross"]) == 0
     first = work / "dnav_pipeline" / "imitate" / "checkpoint.pt"
     assert load_checkpoint(first)[3]["step"] == 2
     mission = load_checkpoint(work / "dnav_ring_cross" / "mission" / "checkpoint.pt")[3]
@@ -109,21 +110,50 @@ def test_benchmark_train_trains_resumes_shares_and_measures_a_row(tmp_path, caps
     assert not mission["train"]["way_goal"]
     policy = load_policy(models / "dnav_ring_cross.pt")
     stages = policy.sidecar["metadata"]["stages"]
-    assert [s["stage"] for s in stages] == ["imitate", "mission"]
+    assert [(s["step"], s["train"]["stage"]) for s in stages] == [(2, "imitate"), (4, "mission")]
     [result] = [json.loads(x) for x in out.with_suffix(".jsonl").read_text().splitlines()]
     assert result["model"] == "variant:dnav_ring_cross" and result["status"] == "measured"
-    assert "| + R_cross | ring_crossing | 1 x 1 |" in out.read_text()
-    # A longer first stage in the recipe: the same command resumes it (2 -> 3 steps) and the
-    # comparator of Table III flies the student it shares with Table II.
-    pipeline = _pipeline(pipeline, imitate_steps=3)
-    assert main([*args, "--pipeline", str(pipeline), "--tables", "III", "--train", "Top-3"]) == 0
-    assert load_checkpoint(first)[3]["step"] == 3
-    assert (models / "dnav_pipeline.pt").exists()
-    # Done stages are skipped, not retrained.
-    capsys.readouterr()
-    assert main([*args, "--pipeline", str(pipeline), "--tables", "III", "--train", "Top-3"]) == 0
-    assert "complete (3 steps)" in capsys.readouterr().out
-    # Both rows stay in the tables; a row no variant matches is an error, not a no-op.
     text = out.read_text()
-    assert "| + R_cross |" in text and "| Top-3 (D-Nav, ablation pipeline) |" in text
-    assert main([*args, "--pipeline", str(pipeline), "--train", "no such row"]) == 2
+    assert "| + R_cross | ring_crossing | 1 x 1 |" in text
+    assert "| Full (way-goal and R_cross) | ring_crossing | — | *not trained yet* |" in text
+    # A longer first stage in the recipe: the same command resumes it (2 -> 3 steps) for the
+    # next variant that shares it ...
+    _pipeline(pipeline, imitate_steps=3)
+    assert main([*args, "Full"]) == 0
+    assert load_checkpoint(first)[3]["step"] == 3 and (models / "dnav_ring_full.pt").exists()
+    # ... which leaves "+ R_cross" on the older student: refused, naming what to delete.
+    capsys.readouterr()
+    assert main([*args, "+ R_cross"]) == 2
+    assert "dnav_ring_cross/mission was trained from an earlier state" in capsys.readouterr().err
+    # Done stages are skipped, not retrained; a recipe that changed what a stage learns is
+    # refused rather than silently reused.
+    assert main([*args, "Full"]) == 0
+    assert "complete (3 steps)" in capsys.readouterr().out
+    _pipeline(pipeline, imitate_steps=3, seed=8)
+    assert main([*args, "Full"]) == 2
+    assert "other settings than the pipeline's (seed)" in capsys.readouterr().err
+    # A row no variant matches is an error, not a no-op.
+    assert main([*args, "no such row"]) == 2
+
+
+def test_a_stage_in_use_is_refused_and_a_killed_one_resumes(tmp_path):
+    pipeline = _pipeline(tmp_path / "pipeline.yaml", imitate_steps=100_000)
+    run = tmp_path / "runs" / "dnav_top1" / "imitate"
+    run.mkdir(parents=True)
+    with open(run / ".lock", "w") as held:  # another process training the same stage
+        fcntl.flock(held, fcntl.LOCK_EX)
+        with pytest.raises(ConfigError, match="another process"):
+            run_stage(load_pipeline(pipeline)["imitate"], run, lambda: run / "none.pt", print)
+    command = [sys.executable, "-m", "dnav_ros.cli", "benchmark", "--train", "Top-1",
+               "--pipeline", str(pipeline), "--work", str(tmp_path / "runs"),
+               "--models", str(tmp_path / "models"), "--out", str(tmp_path / "results.md")]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stdout:  # SIGTERM once it trains (`kill`, as for a nohup job)
+        if line.startswith("[dnav train] step"):
+            proc.terminate()
+            break
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "run the same command again to resume" in err
+    assert 0 < load_checkpoint(run / "checkpoint.pt")[3]["step"] < 100_000
+    assert not (tmp_path / "models" / "dnav_top1.pt").exists()

@@ -25,11 +25,8 @@ from dnav_ros.eval.evaluate import (
 )
 from dnav_ros.eval.plots import table_figure
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.policy.export import load_policy
-
-# Where `dnav benchmark --train` exports the variants (gitignored: results artefacts, not part
-# of the package).
-VARIANT_MODELS = Path("results/models")
+from dnav_ros.policy.export import load_policy, model_fingerprint, resolve_model
+from dnav_ros.train.variants import DEFAULT_MODELS, variant_model
 
 SCENARIOS = ("dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic")
 NOT_TRAINED = "not trained yet"
@@ -45,7 +42,7 @@ class Row:
     table: str
     label: str
     scenario: str
-    model: str | None = None  # a shipped model's spec
+    model: str | None = None  # a model spec (builtin:NAME or a path)
     baseline: str | None = None
     variant: str | None = None  # a trained variant (dnav_ros.train.variants.VARIANTS)
     way_goal: bool | None = None  # override the scenario's way-goal targets
@@ -112,8 +109,15 @@ def select_rows(tables: tuple[str, ...], only: list[str] | None = None,
             and (row.variant is not None or not variants_only)]
 
 
+def model_file(row: Row, models: Path = DEFAULT_MODELS) -> Path | None:
+    """The model file that flies ``row`` (None for a baseline); a variant's may not exist yet."""
+    if row.variant is not None:
+        return variant_model(models, row.variant)
+    return None if row.model is None else resolve_model(row.model)
+
+
 def controller_for(
-    row: Row, models: Path = VARIANT_MODELS,
+    row: Row, models: Path = DEFAULT_MODELS,
 ) -> tuple[Controller | Privileged, PerceptionConfig] | None:
     """The row's controller, or None when its model has not been trained (a variant not yet
     exported into ``models``)."""
@@ -122,23 +126,24 @@ def controller_for(
         # frame, one bin (3x less perception).
         pcfg = PerceptionConfig(history=1, top_k=1)
         return make_baseline(row.baseline, pcfg), pcfg
-    if row.variant is not None:
-        path = models / f"{row.variant}.pt"
-        if not path.exists():
-            return None
-        policy = load_policy(path)
-    else:
-        policy = load_policy(row.model)
+    path = model_file(row, models)
+    assert path is not None
+    if not path.exists():
+        return None
+    policy = load_policy(path)
     return model_controller(policy.module), policy.perception
 
 
 def run_row(row: Row, episodes: int, seeds: list[int],
-            log: Callable[[str], None] = print, models: Path = VARIANT_MODELS) -> dict:
+            log: Callable[[str], None] = print, models: Path = DEFAULT_MODELS) -> dict:
     made = controller_for(row, models)
     result = {"table": row.table, "label": row.label, "scenario": row.scenario,
               "model": row.spec}
     if made is None:
         return {**result, "status": NOT_TRAINED}
+    path = model_file(row, models)
+    if path is not None:
+        result["model_sha256"] = model_fingerprint(path)
     controller, pcfg = made
     sim = scenario_for_eval(row.scenario, row.odom_noise, row.range_noise)
     if row.way_goal is not None:
@@ -220,14 +225,15 @@ def run_benchmark(
     episodes: int,
     seeds: list[int],
     out: Path,
-    models: Path = VARIANT_MODELS,
+    models: Path = DEFAULT_MODELS,
 ) -> list[dict]:
     """Measure ``rows``, append each measurement to ``out``'s .jsonl, and rewrite ``out`` with
     every row of the protocol from what is recorded there (the latest measurement of each row
     wins), so that the protocol can be run in pieces, in parallel processes. A measurement
-    counts only while its row is flown by the same model (a row now flown by a trained variant
-    drops the shipped model's old figures); a row with none is marked not trained (a variant
-    not in ``models``) or not measured."""
+    counts only while its row is flown by the same model file (its spec and fingerprint): a
+    retrained or replaced model's rows read *not measured yet* until they are measured again.
+    A variant whose model is not in ``models`` (a clone without the results artefacts) keeps
+    its latest recorded figures, or reads *not trained yet*."""
     jsonl = out.with_suffix(".jsonl")
     jsonl.parent.mkdir(parents=True, exist_ok=True)
     for row in rows:
@@ -235,17 +241,22 @@ def run_benchmark(
         if result["status"] == "measured":
             with open(jsonl, "a") as fh:
                 fh.write(json.dumps(result) + "\n")
-    recorded = {}
+    recorded: dict[tuple[str, ...], dict] = {}  # by row and model, and by file too
     for line in jsonl.read_text().splitlines() if jsonl.exists() else []:
         result = json.loads(line)
         if result["status"] == "measured":
             key = (result["table"], result["label"], result["scenario"], result["model"])
-            recorded[key] = result
+            recorded[key] = recorded[(*key, result.get("model_sha256"))] = result
     results = []
     for row in protocol():
-        found = recorded.get((row.table, row.label, row.scenario, row.spec))
+        key = (row.table, row.label, row.scenario, row.spec)
+        path = model_file(row, models)
+        missing = path is not None and not path.exists()
+        if missing:
+            found = recorded.get(key)
+        else:
+            found = recorded.get((*key, None if path is None else model_fingerprint(path)))
         if found is None:
-            missing = row.variant is not None and not (models / f"{row.variant}.pt").exists()
             found = {"table": row.table, "label": row.label, "scenario": row.scenario,
                      "model": row.spec, "status": NOT_TRAINED if missing else NOT_MEASURED}
         results.append(found)

@@ -11,6 +11,8 @@ from dnav_ros.cli import print_report
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    from dnav_ros.train.variants import DEFAULT_MODELS, DEFAULT_PIPELINE
+
     p = bench_sub.add_parser(
         "perception",
         help="time one onboard tick: projection + saliency + sampling + TorchScript forward",
@@ -50,14 +52,15 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     bm.add_argument("--only", nargs="+", help="rows whose label contains one of these")
     bm.add_argument("--out", default="docs/results.md")
     bm.add_argument("--train", nargs="+", metavar="ROW",
-                    help="first train the variants of the rows whose label contains one of "
-                    "these (resumes where a previous run stopped), then measure those rows")
-    bm.add_argument("--pipeline", default="config/pipeline.yaml",
+                    help="first train the variants of the rows (of --tables) whose label "
+                    "contains one of these, resuming where a previous run stopped, then "
+                    "measure every row those variants fly")
+    bm.add_argument("--pipeline", default=DEFAULT_PIPELINE,
                     help="the training recipe of every variant (--train)")
-    bm.add_argument("--models", default="results/models",
+    bm.add_argument("--models", default=str(DEFAULT_MODELS),
                     help="folder of the trained variants' models (written by --train)")
     bm.add_argument("--work", default="results/runs",
-                    help="the variants' training runs (--train; checkpoints, logs)")
+                    help="the variants' training runs (--train; checkpoints)")
     bm.set_defaults(func=_benchmark)
 
     d = sub.add_parser("demo", help="run the perception + policy pipeline and print actions")
@@ -114,23 +117,35 @@ def _benchmark(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from dnav_ros.eval.benchmark import run_benchmark, select_rows
+    from dnav_ros.eval.benchmark import protocol, run_benchmark, select_rows
 
     tables, models = tuple(args.tables), Path(args.models)
     if args.train:
+        from dnav_ros.config import ConfigError
         from dnav_ros.train.variants import Interrupted, train_variant
 
-        rows = select_rows(tables, args.train, variants_only=True)
-        if not rows:
+        if args.only:
+            print("dnav benchmark: --train measures the rows it trains; --only does not apply",
+                  file=sys.stderr)
+            return 2
+        names = list(dict.fromkeys(
+            row.variant for row in select_rows(tables, args.train, variants_only=True)))
+        if not names:
             print(f"dnav benchmark --train: no trained row of tables {' '.join(tables)} "
                   f"matches {args.train}", file=sys.stderr)
             return 2
         try:
-            for name in dict.fromkeys(row.variant for row in rows):
+            for name in names:
                 train_variant(name, args.pipeline, Path(args.work), models)
         except Interrupted as stop:
             print(f"dnav benchmark: {stop}", file=sys.stderr)
-            return 130
+            return 130  # interrupted, as after Ctrl-C: the same command resumes
+        except ConfigError as refused:  # a run trained otherwise, or one in use
+            print(f"dnav benchmark: {refused}", file=sys.stderr)
+            return 2
+        # Every row the retrained models fly, whatever --tables said: a row left out would
+        # keep showing the previous model's figures.
+        rows = [row for row in protocol() if row.variant in names]
     else:
         rows = select_rows(tables, args.only)
     run_benchmark(rows, args.episodes, args.seeds, Path(args.out), models)

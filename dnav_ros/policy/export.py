@@ -7,8 +7,12 @@ silent shape mismatch (the most common failure reported by NavRL users).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import math
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -58,16 +62,30 @@ def save_checkpoint(
     extra: dict[str, Any] | None = None,
 ) -> None:
     """Weights plus the two configurations: everything needed to rebuild and export."""
-    torch.save(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "perception": to_dict(pcfg),
-            "network": to_dict(ncfg),
-            "model": network.state_dict(),
-            "extra": extra or {},
-        },
-        path,
-    )
+    with written_atomically(Path(path)) as tmp:
+        torch.save(
+            {
+                "format": CHECKPOINT_FORMAT,
+                "perception": to_dict(pcfg),
+                "network": to_dict(ncfg),
+                "model": network.state_dict(),
+                "extra": extra or {},
+            },
+            tmp,
+        )
+
+
+@contextlib.contextmanager
+def written_atomically(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` that replaces it once written: a save interrupted by a
+    second Ctrl-C or a kill leaves the previous file whole, never a truncated one that no
+    resume could read."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(
@@ -147,6 +165,13 @@ def export_policy(
     sidecar_file.write_text(json.dumps(sidecar, indent=2, allow_nan=False) + "\n")
     written["sidecar"] = sidecar_file
     return written
+
+
+def model_fingerprint(path: str | Path) -> str:
+    """The first 16 hex digits of the model file's SHA-256: which weights a result was measured
+    with, so that a result recorded for an older file of the same name is not shown as this
+    one's."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def resolve_model(spec: str | Path) -> Path:

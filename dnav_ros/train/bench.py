@@ -10,8 +10,7 @@ from pathlib import Path
 
 import torch
 
-from dnav_ros.train.config import TrainConfig
-from dnav_ros.train.trainer import PROGRESS
+from dnav_ros.train.config import PROGRESS, TrainConfig
 
 
 def _rate(run: Path, envs: int, warmup_steps: int) -> tuple[float, dict[str, float]]:

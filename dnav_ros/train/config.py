@@ -112,5 +112,11 @@ class TrainConfig:
         return tuple(name.strip() for name in self.scenario_name.split(","))
 
 
+# A run folder's files.
+CHECKPOINT = "checkpoint.pt"  # dnav-checkpoint/1: weights + configs, exportable
+AGENT_STATE = "agent.pt"  # PPO: the skrl agent (optimizer, preprocessors) for --resume
+OPTIMIZER = "dagger_optimizer.pt"  # DAgger: optimizer state and counters for --resume
+PROGRESS = "progress.jsonl"  # one JSON line per log period: the training curve
+
 # Evaluation worlds are drawn from seeds no training run uses (training seeds stay below this).
 EVAL_SEED_BASE = 1_000_000

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from dnav_ros.train.trainer import PROGRESS
+from dnav_ros.train.config import PROGRESS
 
 
 def plot_curves(run: Path, out: Path, title: str) -> None:

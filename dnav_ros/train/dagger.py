@@ -33,21 +33,18 @@ from dnav_ros.expert import Expert, ExpertConfig
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation, observation_shapes
 from dnav_ros.policy.config import NetworkConfig
-from dnav_ros.policy.export import load_checkpoint, save_checkpoint
+from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv
-from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig
 from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
-    CHECKPOINT,
-    PROGRESS,
     compile_network,
     interruptible,
     set_threads,
     training_scenario,
 )
 
-OPTIMIZER = "dagger_optimizer.pt"  # optimizer state and counters for --resume
 INPUTS = ("depth", "points", "point_mask", "state")  # what the network reads
 
 
@@ -215,7 +212,8 @@ def imitate(
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
             "init": init_label, **outcomes["all"].summary()})
-        torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, run / OPTIMIZER)
+        with written_atomically(run / OPTIMIZER) as tmp:
+            torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, tmp)
 
     started = last_log = last_checkpoint = time.monotonic()
     logged_labels = counters["labels"]

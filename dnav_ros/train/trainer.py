@@ -31,16 +31,12 @@ from skrl.trainers.torch import SequentialTrainer, SequentialTrainerCfg
 from dnav_ros.config import to_dict
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
-from dnav_ros.policy.export import load_checkpoint, save_checkpoint
+from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.parallel import make_env
-from dnav_ros.train.config import TrainConfig
+from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig
 from dnav_ros.train.skrl_adapter import PolicyValueModel, SkrlNavEnv
-
-CHECKPOINT = "checkpoint.pt"  # dnav-checkpoint/1: weights + configs, exportable
-AGENT_STATE = "agent.pt"  # skrl agent (optimizer, preprocessors) for --resume
-PROGRESS = "progress.jsonl"  # one JSON line per log period: the training curve
 
 
 class DNavPPO(PPO):
@@ -149,7 +145,8 @@ class DNavPPO(PPO):
                 **self.env.stats.summary(),
             },
         )
-        self.save(str(self.run / AGENT_STATE))
+        with written_atomically(self.run / AGENT_STATE) as tmp:
+            self.save(str(tmp))
         self.last_checkpoint = time.monotonic()
 
 

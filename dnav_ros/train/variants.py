@@ -9,12 +9,15 @@ what the variant switches. ``dnav benchmark --train ROW`` runs it; a stage alrea
 skipped and one that was interrupted resumes, so the same command continues after a ``kill``.
 
 Variants of one network shape share their first stage (Table II's four start from the same
-student), so a shape is trained once.
+student), so a shape is trained once. A stage's run folder is locked while it trains, so two
+commands that share a stage fail fast instead of overwriting each other's checkpoints.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import fcntl
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,13 +28,18 @@ from dnav_ros.config import ConfigError, from_dict, to_dict
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import export_policy, load_checkpoint, save_checkpoint
 from dnav_ros.policy.network import DNavNetwork
-from dnav_ros.train.config import TrainConfig
-from dnav_ros.train.trainer import CHECKPOINT, training_scenario
+from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, OPTIMIZER, TrainConfig
 
 # The pipeline's stages in order: every variant is distilled from the expert; Table II's then
 # go on to stage 2 (Sec. III.F: R_func on ring_crossing).
 FIRST, MISSION = "imitate", "mission"
 DEFAULT_PIPELINE = "config/pipeline.yaml"
+# Where the variants' models go: results artefacts, rebuilt by the same command, not part of
+# the package (gitignored).
+DEFAULT_MODELS = Path("results/models")
+# TrainConfig fields that change how fast or how often a stage runs, not what it learns: a
+# complete stage may be rerun with other values of these and still count as the recipe's.
+_PACING = {"timesteps", "threads", "compile", "checkpoint_minutes", "log_seconds"}
 
 
 @dataclass(frozen=True)
@@ -62,6 +70,11 @@ VARIANTS = {v.name: v for v in (
 
 class Interrupted(RuntimeError):
     """A stage stopped before its last step (SIGINT/SIGTERM); its checkpoint resumes it."""
+
+
+def variant_model(models: Path, name: str) -> Path:
+    """The exported model of variant ``name`` in the models folder."""
+    return models / f"{name}.pt"
 
 
 def load_pipeline(path: str | Path = DEFAULT_PIPELINE) -> dict[str, TrainConfig]:
@@ -99,62 +112,105 @@ def train_variant(
 ) -> Path:
     """Train variant ``name`` with the pipeline's stages into ``work/`` and export it as
     ``models/<name>.pt``; returns that path. Raises :class:`Interrupted` when a stage was
-    stopped (calling it again resumes)."""
+    stopped (calling it again resumes) and ConfigError when a run on disk was trained with
+    other settings than the pipeline's (it names the folder to delete)."""
     variant = VARIANTS[name]
     stages = load_pipeline(pipeline)
     if variant.mission and MISSION not in stages:
         raise ConfigError(f"{pipeline}: variant {name} needs a {MISSION!r} stage")
-    first = stages[FIRST]
-    run = work / stage_owner(variant) / FIRST
-    checkpoint = run_stage(first, run, _fresh_network(variant, first, run.parent), log)
-    done = [{"stage": FIRST, "run": str(run), "train": to_dict(first)}]
+    first_run = work / stage_owner(variant) / FIRST
+    checkpoint = run_stage(stages[FIRST], first_run, lambda: fresh_network(
+        variant, stages[FIRST], first_run.parent), log)
+    runs = [first_run]
     if variant.mission:
         mission = replace(stages[MISSION], way_goal=variant.way_goal,
                           cross_reward=variant.cross_reward)
         run = work / name / MISSION
-        checkpoint = run_stage(mission, run, checkpoint, log)
-        done.append({"stage": MISSION, "run": str(run), "train": to_dict(mission)})
+        trained = run / CHECKPOINT
+        if trained.exists() and trained.stat().st_mtime < checkpoint.stat().st_mtime:
+            raise ConfigError(f"{run} was trained from an earlier state of {first_run}: "
+                              "delete it to train it again from the current student")
+        first_checkpoint = checkpoint
+        checkpoint = run_stage(mission, run, lambda: first_checkpoint, log)
+        runs.append(run)
     network, pcfg, ncfg, _ = load_checkpoint(checkpoint)
-    out = models / f"{name}.pt"
+    stages_done = []
+    for run in runs:  # as each stage was trained, from its own checkpoint
+        extra = load_checkpoint(run / CHECKPOINT)[3]
+        stages_done.append({"run": str(run), "step": extra.get("step"),
+                            "init": extra.get("init"), "train": extra.get("train")})
+    out = variant_model(models, name)
     export_policy(network, pcfg, ncfg, out, onnx=False,
-                  metadata={"variant": name, "pipeline": str(pipeline), "stages": done})
+                  metadata={"variant": name, "pipeline": str(pipeline), "stages": stages_done})
     log(f"[dnav benchmark] {name}: exported {out}")
     return out
 
 
-def run_stage(tcfg: TrainConfig, run: Path, init: Path, log: Callable[[str], None]) -> Path:
+def run_stage(
+    tcfg: TrainConfig, run: Path, init: Callable[[], Path], log: Callable[[str], None],
+) -> Path:
     """One stage into ``run/``: skipped when its checkpoint has reached ``tcfg.timesteps``,
-    resumed when it has one short of that, else started from ``init``."""
+    resumed when it has not, else started from ``init()``."""
     checkpoint = run / CHECKPOINT
-    started = checkpoint.exists()
-    if started and _step(checkpoint) >= tcfg.timesteps:
-        log(f"[dnav benchmark] {run}: complete ({tcfg.timesteps} steps)")
-        return checkpoint
-    if tcfg.stage == FIRST:
-        from dnav_ros.train.dagger import imitate
+    run.mkdir(parents=True, exist_ok=True)
+    with _locked(run):
+        started = checkpoint.exists()
+        if started:
+            _check_recipe(tcfg, run)
+            if _step(checkpoint) >= tcfg.timesteps:
+                log(f"[dnav benchmark] {run}: complete ({tcfg.timesteps} steps)")
+                return checkpoint
+        if tcfg.stage == FIRST:
+            from dnav_ros.train.dagger import imitate
 
-        imitate(tcfg, run, init=init, resume=started)
-    else:
-        from dnav_ros.train.trainer import train
+            imitate(tcfg, run, init=None if started else init(), resume=started)
+        else:
+            from dnav_ros.train.trainer import train
 
-        train(tcfg, run, init=init, resume=started)
+            train(tcfg, run, init=None if started else init(), resume=started)
     if _step(checkpoint) < tcfg.timesteps:
         raise Interrupted(f"{run} stopped at step {_step(checkpoint)} of {tcfg.timesteps}; "
                           "run the same command again to resume")
     return checkpoint
 
 
-def _fresh_network(variant: Variant, tcfg: TrainConfig, folder: Path) -> Path:
-    """A newly initialised network of the variant's shape (seeded by the stage), saved once as
-    the first stage's starting checkpoint."""
-    path = folder / "init.pt"
-    if path.exists():
-        return path
+def _check_recipe(tcfg: TrainConfig, run: Path) -> None:
+    """Refuse to continue or reuse a run trained with other settings than the pipeline's now,
+    or one whose resume state is missing."""
+    state = run / (OPTIMIZER if tcfg.stage == FIRST else AGENT_STATE)
+    if not state.exists():
+        raise ConfigError(f"{run} has a checkpoint but no {state.name} to resume from: "
+                          "delete the folder to train the stage again")
+    trained = load_checkpoint(run / CHECKPOINT)[3].get("train", {})
+    wanted = to_dict(tcfg)
+    changed = sorted(k for k in wanted if k not in _PACING and trained.get(k) != wanted[k])
+    if changed:
+        raise ConfigError(f"{run} was trained with other settings than the pipeline's "
+                          f"({', '.join(changed)}): delete the folder to train it again")
+
+
+@contextmanager
+def _locked(run: Path) -> Iterator[None]:
+    with open(run / ".lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"another process is training {run}") from None
+        yield
+
+
+def fresh_network(variant: Variant, tcfg: TrainConfig, folder: Path) -> Path:
+    """A newly initialised network of the variant's shape (seeded by the stage, without
+    touching the caller's random state), saved as the first stage's starting checkpoint."""
+    from dnav_ros.train.trainer import training_scenario
+
     pcfg = training_scenario(tcfg, tcfg.scenario_names[0]).perception(**variant.perception)
     ncfg = from_dict(NetworkConfig, dict(variant.network), where=f"variant {variant.name}")
-    torch.manual_seed(tcfg.seed)
-    folder.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(path, DNavNetwork(pcfg, ncfg), pcfg, ncfg, {"variant": variant.name})
+    with torch.random.fork_rng():
+        torch.manual_seed(tcfg.seed)
+        network = DNavNetwork(pcfg, ncfg)
+    path = folder / "init.pt"
+    save_checkpoint(path, network, pcfg, ncfg, {"variant": variant.name})
     return path
 
 
