@@ -25,7 +25,9 @@ imitate:
 # Stage 2, Table II's rows only (Sec. III.F): PPO with R_func on ring_crossing, from the
 # stage-1 student. The critic learns alone for the first 320 steps (82 k env-steps) so that
 # its first advantages do not wreck the distilled actor; a lower learning rate than stage 1's
-# paper value for the same reason. 4,000 steps x 256 envs = 1.02 M env-steps.
+# paper value for the same reason; exploration at the student's imitation error (0.15 of v_max
+# per axis), not at the untrained std a DAgger student carries. 4,000 steps x 256 envs =
+# 1.02 M env-steps.
 mission:
   stage: mission
   envs: 256
@@ -36,3 +38,4 @@ mission:
   learning_rate: 1.0e-4
   value_clip: 10.0
   critic_warmup_steps: 320
+  exploration_std: 0.15

@@ -232,10 +232,15 @@ def test_critic_warmup_moves_only_the_critic_then_everything(tmp_path):
     start = {k: v.clone() for k, v in network.state_dict().items()}
     tcfg = TrainConfig(scenario="empty", envs=4, timesteps=32, rollouts=16, mini_batches=4,
                        log_seconds=0.0, critic_warmup_steps=32, learning_rate=1e-3,
-                       compile=False)
+                       compile=False, exploration_std=0.15)
     warm, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run", init=init))
     assert extra["init"] == str(init)
-    moved = {k for k, v in warm.state_dict().items() if not torch.equal(v, start[k])}
+    # The exploration noise starts where TrainConfig.exploration_std puts it (frozen with the
+    # actor during the warm-up), not at the init's.
+    assert torch.allclose(warm.log_std, torch.full((3,), math.log(0.15)))
+    assert not torch.allclose(start["log_std"], warm.log_std)
+    moved = {k for k, v in warm.state_dict().items()
+             if not torch.equal(v, start[k]) and k != "log_std"}
     assert moved and all(k.startswith("critic.") for k in moved)
     lr = [json.loads(x)["lr"] for x in (tmp_path / "run" / PROGRESS).read_text().splitlines()]
     assert lr[-1] == pytest.approx(1e-3)

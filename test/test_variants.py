@@ -15,7 +15,13 @@ from dnav_ros.config import ConfigError, to_dict
 from dnav_ros.eval.benchmark import protocol, select_rows
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
-from dnav_ros.policy.export import example_inputs, export_policy, load_checkpoint, load_policy
+from dnav_ros.policy.export import (
+    example_inputs,
+    export_policy,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+)
 from dnav_ros.train.variants import VARIANTS, fresh_network, load_pipeline, run_stage, stage_owner
 
 PIPELINE = Path(__file__).resolve().parents[1] / "config" / "pipeline.yaml"
@@ -157,3 +163,27 @@ def test_a_stage_in_use_is_refused_and_a_killed_one_resumes(tmp_path):
     assert "run the same command again to resume" in err
     assert 0 < load_checkpoint(run / "checkpoint.pt")[3]["step"] < 100_000
     assert not (tmp_path / "models" / "dnav_top1.pt").exists()
+
+
+def test_a_run_from_before_a_new_setting_counts_as_trained_with_its_default(tmp_path):
+    """A TrainConfig field added after a stage was trained reads as its default there (the
+    behaviour the run had); a value that differs is refused."""
+    from dataclasses import replace
+
+    from dnav_ros.train.variants import _check_recipe
+
+    tcfg = load_pipeline(PIPELINE)["imitate"]
+    run = tmp_path / "imitate"
+    run.mkdir()
+    init = fresh_network(VARIANTS["dnav_pipeline"], tcfg, tmp_path)
+    network, pcfg, ncfg, _ = load_checkpoint(init)
+    older = {k: v for k, v in to_dict(tcfg).items() if k != "exploration_std"}
+    save_checkpoint(run / "checkpoint.pt", network, pcfg, ncfg, {"step": 5, "train": older})
+    (run / "dagger_optimizer.pt").touch()
+    _check_recipe(tcfg, run)
+    _check_recipe(replace(tcfg, timesteps=99, threads=2), run)  # pacing only
+    with pytest.raises(ConfigError, match="exploration_std"):
+        _check_recipe(replace(tcfg, exploration_std=0.2), run)
+    (run / "dagger_optimizer.pt").unlink()
+    with pytest.raises(ConfigError, match=r"no dagger_optimizer\.pt"):
+        _check_recipe(tcfg, run)

@@ -45,6 +45,13 @@ class TrainConfig:
     # policy distilled by DAgger arrives with an untrained critic, whose first advantages would
     # otherwise wreck it. The learning rate is held at its value meanwhile.
     critic_warmup_steps: int = 0
+    # > 0: a PPO run started from --init explores with this std of the actor's Gaussian (in
+    # action units, 1 = v_max) instead of the init's own. A DAgger student never trains its
+    # std, so it keeps the fresh network's exp(-0.5) = 0.61 (1.8 m/s per axis at v_max 3),
+    # which crashes the vehicle more often than its mean does and drags the distilled actor
+    # with it; its imitation error, ~0.15 per axis, is the noise it is already used to.
+    # 0: the init's std. A resumed run keeps its own.
+    exploration_std: float = 0.0
     # Chance that a training episode has a roof (at 3.0-4.5 m, WorldConfig.ceiling_height). The
     # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
     # low indoor halls must still work, so some episodes have one.
@@ -93,6 +100,8 @@ class TrainConfig:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
         if self.dagger_near_weight < 0 or self.dagger_near_distance <= 0:
             raise ValueError("TrainConfig: dagger_near_weight >= 0, dagger_near_distance > 0")
+        if self.exploration_std < 0:
+            raise ValueError("TrainConfig: exploration_std >= 0 (0: the init's own)")
         names = self.scenario_names
         if len(names) > 1 and (self.stage != "imitate" or self.envs % len(names)):
             raise ValueError(f"TrainConfig: a scenario mixture ({self.scenario}) needs stage "

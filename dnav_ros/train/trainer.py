@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -286,6 +287,9 @@ def train(
     agent, env, trainer_cfg, pcfg, ncfg = build(tcfg, run, pcfg, ncfg, device)
     if source is not None:
         agent.policy.network.load_state_dict(network.state_dict())
+    if tcfg.exploration_std > 0.0 and not resume:
+        with torch.no_grad():
+            agent.policy.network.log_std.fill_(math.log(tcfg.exploration_std))
     if resume:
         agent.load(str(run / AGENT_STATE))
     remaining = max(0, tcfg.timesteps - start_step)

@@ -181,9 +181,11 @@ def _check_recipe(tcfg: TrainConfig, run: Path) -> None:
     if not state.exists():
         raise ConfigError(f"{run} has a checkpoint but no {state.name} to resume from: "
                           "delete the folder to train the stage again")
-    trained = load_checkpoint(run / CHECKPOINT)[3].get("train", {})
+    # Through TrainConfig, so that a field added since the run was trained reads as its
+    # default: the behaviour the run had.
+    trained = to_dict(from_dict(TrainConfig, load_checkpoint(run / CHECKPOINT)[3]["train"]))
     wanted = to_dict(tcfg)
-    changed = sorted(k for k in wanted if k not in _PACING and trained.get(k) != wanted[k])
+    changed = sorted(k for k in wanted if k not in _PACING and trained[k] != wanted[k])
     if changed:
         raise ConfigError(f"{run} was trained with other settings than the pipeline's "
                           f"({', '.join(changed)}): delete the folder to train it again")
