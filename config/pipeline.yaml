@@ -6,8 +6,8 @@
 
 # Stage 1: DAgger from the privileged expert over the four Table I scenarios at once (64 envs
 # each), the expert flying a share of the episodes that decays to 0 over the first 300 k
-# labels. 12,000 steps x 256 envs = 3.07 M labels (50-80 min at 700-1,100 labels/s, one
-# thread).
+# labels. 12,000 steps x 256 envs = 3.07 M labels (45-50 min at 1,050-1,170 labels/s on
+# one thread, two jobs at a time).
 imitate:
   stage: imitate
   scenario: dense_static,simple_dynamic,medium_dynamic,complex_dynamic
