@@ -103,14 +103,25 @@ def load_checkpoint(
         network.load_state_dict({k.removeprefix("network."): v for k, v in weights.items()})
         return network, policy.perception, policy.network, {
             "exported": policy.sidecar.get("metadata", {})}
-    data = torch.load(path, map_location="cpu", weights_only=True)
-    if data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    data = _checkpoint_data(path)
     pcfg = from_dict(PerceptionConfig, data["perception"], where=f"{path}:perception")
     ncfg = from_dict(NetworkConfig, data["network"], where=f"{path}:network")
     network = DNavNetwork(pcfg, ncfg)
     network.load_state_dict(data["model"])
     return network, pcfg, ncfg, data.get("extra", {})
+
+
+def checkpoint_extra(path: str | Path) -> dict:
+    """The ``extra`` of a dnav checkpoint (step, training settings, ...) without rebuilding its
+    network."""
+    return _checkpoint_data(Path(path)).get("extra", {})
+
+
+def _checkpoint_data(path: Path) -> dict:
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if data.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a {CHECKPOINT_FORMAT} checkpoint")
+    return data
 
 
 def export_policy(

@@ -26,7 +26,12 @@ import torch
 
 from dnav_ros.config import ConfigError, from_dict, to_dict
 from dnav_ros.policy.config import NetworkConfig
-from dnav_ros.policy.export import export_policy, load_checkpoint, save_checkpoint
+from dnav_ros.policy.export import (
+    checkpoint_extra,
+    export_policy,
+    load_checkpoint,
+    save_checkpoint,
+)
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, OPTIMIZER, TrainConfig
 
@@ -136,7 +141,7 @@ def train_variant(
     network, pcfg, ncfg, _ = load_checkpoint(checkpoint)
     stages_done = []
     for run in runs:  # as each stage was trained, from its own checkpoint
-        extra = load_checkpoint(run / CHECKPOINT)[3]
+        extra = checkpoint_extra(run / CHECKPOINT)
         stages_done.append({"run": str(run), "step": extra.get("step"),
                             "init": extra.get("init"), "train": extra.get("train")})
     out = variant_model(models, name)
@@ -183,7 +188,7 @@ def _check_recipe(tcfg: TrainConfig, run: Path) -> None:
                           "delete the folder to train the stage again")
     # Through TrainConfig, so that a field added since the run was trained reads as its
     # default: the behaviour the run had.
-    trained = to_dict(from_dict(TrainConfig, load_checkpoint(run / CHECKPOINT)[3]["train"]))
+    trained = to_dict(from_dict(TrainConfig, checkpoint_extra(run / CHECKPOINT)["train"]))
     wanted = to_dict(tcfg)
     changed = sorted(k for k in wanted if k not in _PACING and trained[k] != wanted[k])
     if changed:
@@ -217,4 +222,4 @@ def fresh_network(variant: Variant, tcfg: TrainConfig, folder: Path) -> Path:
 
 
 def _step(checkpoint: Path) -> int:
-    return int(load_checkpoint(checkpoint)[3].get("step", 0))
+    return int(checkpoint_extra(checkpoint).get("step", 0))
