@@ -18,6 +18,7 @@ from dnav_ros.policy import (
     save_checkpoint,
 )
 from dnav_ros.policy.export import example_inputs
+from dnav_ros.policy.flow import LIMIT, depth_flow
 from dnav_ros.policy.onnx_check import check_onnx
 
 PCFG, NCFG = PerceptionConfig(), NetworkConfig()
@@ -130,6 +131,7 @@ def test_loader_requires_a_sidecar(tmp_path, exported):
         (PerceptionConfig(top_k=6), NCFG),
         (PerceptionConfig(history=6), NCFG),
         (PerceptionConfig(history=1), NCFG),  # single frame (no-history baseline)
+        (PCFG, NetworkConfig(use_local=False, flow=True)),  # flow-aided (FAF-style)
     ],
 )
 def test_ablations_build_export_and_run(tmp_path, pcfg, ncfg):
@@ -175,3 +177,58 @@ def test_sidecar_is_strict_json(tmp_path):
     sidecar = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the sidecar"))
     assert sidecar["metadata"] == {"expert_success_rate": None, "runs": [{"loss": None}],
                                    "sr": 0.5}
+
+
+def _shifted(pattern, shift: float, dim: int) -> torch.Tensor:
+    """[1, 2, H, W]: frame 0 (newest) is frame 1 moved by ``shift`` cells along ``dim``."""
+    return torch.stack((pattern(shift), pattern(0.0)))[None]
+
+
+@pytest.mark.parametrize("shift", [-0.3, 0.15, 0.4])
+def test_flow_recovers_a_shift_along_azimuth_and_elevation(shift):
+    h, w = PCFG.n_elevation, PCFG.n_azimuth
+    col = torch.arange(w, dtype=torch.float64)
+    row = torch.arange(h, dtype=torch.float64)
+
+    def along_azimuth(d):  # periodic, as the 360 deg grid is
+        return (0.5 + 0.45 * torch.sin(2 * torch.pi * (col - d) / w)).expand(h, w)
+
+    def along_elevation(d):
+        return (0.5 + 0.04 * (row - d) ** 2)[:, None].expand(h, w)
+
+    flow = depth_flow(_shifted(along_azimuth, shift, -1))
+    assert flow.shape == (1, 2, h, w)
+    # Where the sine has a gradient (not at its crests, where the regularisation takes over)
+    # the shift comes back to within 2 %, across the wrap-around at 0 / 360 deg too.
+    steep = torch.cos(2 * torch.pi * (col - shift / 2) / w).abs() > 0.5
+    u = flow[0, 0][:, steep]
+    torch.testing.assert_close(u, torch.full_like(u, shift), rtol=0.02, atol=0.0)
+    assert flow[0, 1].abs().max() < 1e-12  # no gradient along elevation: no v
+    # A shifted parabola along elevation: exact to second order in the rows whose window
+    # holds no edge row's gradient (the edge rows repeat themselves: one-sided differences).
+    flow = depth_flow(_shifted(along_elevation, shift, -2))
+    v = flow[0, 1, 2:h - 2]
+    torch.testing.assert_close(v, torch.full_like(v, shift), rtol=0.02, atol=0.0)
+    assert flow[0, 0].abs().max() < 1e-12
+
+
+def test_flow_is_zero_for_a_static_scene_and_bounded_for_a_jump():
+    grid = torch.rand(2, 3, PCFG.n_elevation, PCFG.n_azimuth)
+    still = depth_flow(torch.cat((grid[:, :1], grid[:, :1], grid[:, :1]), 1))
+    assert still.shape == (2, 4, PCFG.n_elevation, PCFG.n_azimuth)
+    assert torch.equal(still, torch.zeros_like(still))
+    jump = depth_flow(grid)  # unrelated frames: whatever it solves stays within the limit
+    assert torch.isfinite(jump).all() and jump.abs().max() <= LIMIT
+
+
+def test_flow_network_feeds_the_flow_to_the_cnn():
+    ncfg = NetworkConfig(use_local=False, flow=True)
+    net = network(PCFG, ncfg)
+    assert net.global_branch.cnn[0].in_channels == PCFG.history + 2 * (PCFG.history - 1)
+    depth, points, mask, state = example_inputs(PCFG, batch=2)
+    # The same newest frame with other older ones changes only the flow channels' input.
+    older = torch.cat((depth[:, :1], depth[:, 1:].flip(0)), 1)
+    actor = DeterministicActor(net)
+    assert not torch.allclose(actor(depth, points, mask, state), actor(older, points, mask, state))
+    with pytest.raises(ValueError, match="history >= 2"):
+        DNavNetwork(PerceptionConfig(history=1), ncfg)

@@ -72,6 +72,7 @@ def protocol() -> list[Row]:
             Row("I", "Global-only temporal depth (FHD-style)", scenario,
                 variant="dnav_global_only"),
             Row("I", "Single frame (no history)", scenario, variant="dnav_single_frame"),
+            Row("I", "Flow-aided depth (FAF-style)", scenario, variant="dnav_flow"),
         ]
     rows += [
         # Table II's four rows are stage-2 fine-tunes of one student; evaluated with the

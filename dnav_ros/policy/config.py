@@ -24,6 +24,9 @@ class NetworkConfig:
     action_mlp: tuple[int, ...] = (256, 128)  # Action Net trunk on F_total
     use_global: bool = True  # False: the "local only" ablation
     use_local: bool = True  # False: the "global only" ablation (FHD-style baseline)
+    # The global branch also sees the optical flow between consecutive grids (policy/flow.py):
+    # with use_local off, the flow-aided (FAF-style) baseline.
+    flow: bool = False
     init_log_std: float = -0.5  # Gaussian exploration noise of the actor (training only)
 
     def __post_init__(self) -> None:

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
+from dnav_ros.policy.flow import depth_flow
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -32,13 +33,19 @@ class GlobalBranch(nn.Module):
     """Spatio-temporal global encoding (Sec. III.C): stacked grids V in R^{T x H x W} -> F_global.
 
     Depth enters as inverse depth (r_s - d) / r_s in [0, 1], near obstacles large, as in D-NAV.
+    With ``flow`` the CNN also gets the flow of each consecutive pair of grids (policy/flow.py).
     """
+
+    __constants__ = ("flow",)
 
     def __init__(self, pcfg: PerceptionConfig, ncfg: NetworkConfig) -> None:
         super().__init__()
+        if ncfg.flow and pcfg.history < 2:
+            raise ValueError("NetworkConfig.flow needs at least two stacked frames (history >= 2)")
         self.sensing_radius = float(pcfg.sensing_radius)
+        self.flow = ncfg.flow
         layers: list[nn.Module] = []
-        channels = pcfg.history
+        channels = pcfg.history + (2 * (pcfg.history - 1) if ncfg.flow else 0)
         h, w = pcfg.n_elevation, pcfg.n_azimuth
         kh, kw = ncfg.cnn_kernel
         for out, (sh, sw) in zip(ncfg.cnn_channels, ncfg.cnn_strides, strict=True):
@@ -53,6 +60,8 @@ class GlobalBranch(nn.Module):
 
     def forward(self, depth: Tensor) -> Tensor:
         inverse = (self.sensing_radius - depth) / self.sensing_radius
+        if self.flow:
+            inverse = torch.cat((inverse, depth_flow(inverse)), dim=1)
         return self.head(self.cnn(inverse))
 
 

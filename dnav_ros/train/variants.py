@@ -1,12 +1,13 @@
 """The models behind the trained rows of Tables I-III, and the one recipe that trains them all.
 
 A variant is the D-Nav network with one part switched -- a branch off (``use_global`` /
-``use_local``), another number of stacked frames (``history``) or of refined bins (``top_k``)
--- or, for Table II, a mission stage without the way-goal state or without R_cross. Every
-variant is trained by the same stages of one pipeline file (``config/pipeline.yaml``: the same
-expert, DAgger settings, PPO fine-tuning, env-steps and seeds), so that the rows differ only by
-what the variant switches. ``dnav benchmark --train ROW`` runs it; a stage already complete is
-skipped and one that was interrupted resumes, so the same command continues after a ``kill``.
+``use_local``), the depth grid's optical flow as extra input (``flow``), another number of
+stacked frames (``history``) or of refined bins (``top_k``) -- or, for Table II, a mission
+stage without the way-goal state or without R_cross. Every variant is trained by the same
+stages of one pipeline file (``config/pipeline.yaml``: the same expert, DAgger settings, PPO
+fine-tuning, env-steps and seeds), so that the rows differ only by what the variant switches.
+``dnav benchmark --train ROW`` runs it; a stage already complete is skipped and one that was
+interrupted resumes, so the same command continues after a ``kill``.
 
 Variants of one network shape share their first stage (Table II's four start from the same
 student), so a shape is trained once. A stage's run folder is locked while it trains, so two
@@ -61,6 +62,8 @@ VARIANTS = {v.name: v for v in (
     # The unchanged network through the same pipeline: the ablations' comparator.
     Variant("dnav_pipeline"),
     Variant("dnav_global_only", network={"use_local": False}),
+    # The global branch on depth and its optical flow: Table I's flow-aided baseline.
+    Variant("dnav_flow", network={"use_local": False, "flow": True}),
     Variant("dnav_local_only", network={"use_global": False}),
     Variant("dnav_single_frame", perception={"history": 1}),
     Variant("dnav_history6", perception={"history": 6}),
