@@ -168,7 +168,7 @@ def _collect(msg: DiagnosticArray, stages: dict[str, list[float]]) -> None:
 def echo() -> None:
     """The floor: subscribes to what the navigator does, and answers every cloud with a zero
     TwistStamped at once (and once a second before the first, so the bench sees it is up)."""
-    from dnav_ros.nodes.entry import run_node
+    from dnav_ros.nodes.entry import node_main
 
     class Echo(rclpy.node.Node):
         def __init__(self) -> None:
@@ -184,7 +184,7 @@ def echo() -> None:
             self.clouds += 1
             self.pub.publish(TwistStamped(header=msg.header))
 
-    run_node("bench_echo", Echo)
+    node_main("bench_echo", Echo)
 
 
 if __name__ == "__main__":

@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import faulthandler
+import logging
+import os
 import signal
+import sys
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -79,3 +84,33 @@ def run_node(
                 node.destroy_node()
         with contextlib.suppress(KeyboardInterrupt):
             rclpy.try_shutdown()
+
+
+def node_main(
+    name: str,
+    factory: Callable[[], Node],
+    args: Sequence[str] | None = None,
+    spin: Callable[[Node], None] = spin,
+) -> NoReturn:
+    """A console entry point's whole life: :func:`run_node`, then :func:`exit_process`."""
+    run_node(name, factory, args, spin)
+    exit_process(0)
+
+
+def exit_process(status: int) -> NoReturn:
+    """End the process of a node that has stopped, without the interpreter's finalisation.
+
+    By now run_node has destroyed the node and shut rclpy down: DDS participants closed,
+    shared-memory segments released, the MAVLink link stopped. What the interpreter would still
+    do is tear down torch, numba and rclpy module by module, 0.9 s for torch alone and 1.7-2.4 s
+    for a navigator on a loaded 2-core machine (measured), against 0.1 s without. A supervisor
+    (``ros2 launch``) sends SIGKILL to a node that takes too long to exit after SIGTERM. Only
+    the stdio and logging buffers are left to flush: Python's, and the C library's that rcutils
+    writes the console log through (``os._exit`` skips ``exit()``'s flush).
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # closed or broken: nothing to save
+            stream.flush()
+    ctypes.CDLL(None).fflush(None)
+    os._exit(status)

@@ -23,7 +23,7 @@ from dnav_ros.mavlink.config import BridgeConfig
 from dnav_ros.mavlink.frames import VelocityCommand, yaw_from_quaternion
 from dnav_ros.mavlink.link import MavlinkLink
 from dnav_ros.mavlink.watchdog import OdomSample
-from dnav_ros.nodes.entry import run_node
+from dnav_ros.nodes.entry import node_main
 from dnav_ros.nodes.params import declare_config
 
 STATE_PERIOD_S = 0.2
@@ -72,7 +72,7 @@ class MavlinkBridgeNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``mavlink_bridge`` (also ``ros2 run dnav_ros mavlink_bridge``)."""
-    run_node("mavlink_bridge", MavlinkBridgeNode, args)
+    node_main("mavlink_bridge", MavlinkBridgeNode, args)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dnav_ros.navigator import NavigatorConfig, NavigatorCore, TickResult, TickSchedule
-from dnav_ros.nodes.entry import run_node
+from dnav_ros.nodes.entry import node_main
 from dnav_ros.nodes.msgs import seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import read_xyz
@@ -230,7 +230,7 @@ class NavigatorNode(Node):
 
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``navigator`` (also ``ros2 run dnav_ros navigator``)."""
-    run_node("navigator", NavigatorNode, args)
+    node_main("navigator", NavigatorNode, args)
 
 
 if __name__ == "__main__":

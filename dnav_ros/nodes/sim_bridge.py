@@ -33,7 +33,7 @@ from std_msgs.msg import Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from dnav_ros.config import documented
-from dnav_ros.nodes.entry import run_node, spin
+from dnav_ros.nodes.entry import node_main, spin
 from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
@@ -345,7 +345,7 @@ def _spin_until_done(node: SimBridgeNode) -> None:
 
 def main(args: Sequence[str] | None = None) -> None:
     """Console entry point ``sim_bridge`` (also ``ros2 run dnav_ros sim_bridge``)."""
-    run_node("sim_bridge", SimBridgeNode, args, _spin_until_done)
+    node_main("sim_bridge", SimBridgeNode, args, _spin_until_done)
 
 
 if __name__ == "__main__":
