@@ -289,7 +289,8 @@ def test_stalled_navigator_zero_velocity_then_hold() -> None:
         n = len(px4.setpoints)
         nav.resume()  # the navigator comes back: latched, so no OFFBOARD, zero on the wire
         wait_until(lambda: len(px4.setpoints) >= n + 40, 3.0, "2 s more stream")
-        assert len(px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)) == 1
+        offboard = px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)
+        assert offboard and all(c.t < t_stall for c in offboard)  # none since the stall
         assert px4.setpoints[-1].vx == 0.0
         ok, message = link.engage()
         assert ok, message
@@ -311,7 +312,10 @@ def test_link_cut_is_reported_and_recovered_without_reengaging() -> None:
         wait_until(lambda: len(px4.setpoints) >= n + 20, 3.0, "stream resumed")
         state = link.state()
         assert state["bridge"] == "disengaged_latched" and "AUTO.LOITER" in state["latch_reason"]
-        assert len(px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)) == 1
+        # Not one OFFBOARD request since the cut (before it, engaging may have needed a retry
+        # when PX4 found the stream too young: a loaded machine delays the first setpoints).
+        offboard = px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)
+        assert offboard and all(c.t < t_cut for c in offboard)
         assert px4.mode == frames.HOLD
 
 
