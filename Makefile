@@ -29,8 +29,14 @@ demo: install
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dnav_ros test launch setup.py
 
+# Two pytest-xdist workers, one module each at a time (the DDS tests keep a domain per module):
+# half the suite waits on processes, DDS and numba's one-off compilation, so two workers fill
+# two cores where one leaves a core idle. TEST_JOBS=0 runs it in one process.
+TEST_JOBS ?= 2
+
 test: install lint
-	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && $(PY) -m pytest -q test'
+	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && \
+	  $(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile test'
 
 bench: install
 	$(VENV)/bin/dnav bench perception --points 20000 --json

@@ -11,6 +11,10 @@ from dnav_ros.dds import isolate_dds
 isolate_dds()
 # A distinct domain per run so parallel CI jobs on one host never see each other's nodes.
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# pytest-xdist workers (``make test`` runs two) inherit that domain from the controller; each
+# takes its own block of ten above it, so that two modules' nodes never meet either.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw")
+os.environ["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) + 10 * int(_WORKER)) % 232)
 # ament_index lookups need the venv prefix (the ROS wheels install their index there).
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 
