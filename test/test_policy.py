@@ -204,8 +204,16 @@ def test_flow_recovers_a_shift_along_azimuth_and_elevation(shift):
     u = flow[0, 0][:, steep]
     torch.testing.assert_close(u, torch.full_like(u, shift), rtol=0.02, atol=0.0)
     assert flow[0, 1].abs().max() < 1e-12  # no gradient along elevation: no v
-    # A shifted parabola along elevation: exact to second order in the rows whose window
-    # holds no edge row's gradient (the edge rows repeat themselves: one-sided differences).
+    # A shifted ramp along elevation: exact in every row, the edge rows (one-sided
+    # differences, a window of two rows) included, but for the regularisation's pull towards
+    # zero (1e-4 against a summed squared gradient of 0.06-0.09: under 0.2 %).
+    flow = depth_flow(_shifted(lambda d: (0.2 + 0.1 * (row - d))[:, None].expand(h, w),
+                               shift, -2))
+    torch.testing.assert_close(flow[0, 1], torch.full((h, w), shift, dtype=torch.float64),
+                               rtol=2e-3, atol=0.0)
+    assert flow[0, 0].abs().max() < 1e-12
+    # A shifted parabola: exact to second order in the rows whose window holds central
+    # differences only.
     flow = depth_flow(_shifted(along_elevation, shift, -2))
     v = flow[0, 1, 2:h - 2]
     torch.testing.assert_close(v, torch.full_like(v, shift), rtol=0.02, atol=0.0)
@@ -224,11 +232,18 @@ def test_flow_is_zero_for_a_static_scene_and_bounded_for_a_jump():
 def test_flow_network_feeds_the_flow_to_the_cnn():
     ncfg = NetworkConfig(use_local=False, flow=True)
     net = network(PCFG, ncfg)
-    assert net.global_branch.cnn[0].in_channels == PCFG.history + 2 * (PCFG.history - 1)
+    seen = []
+    net.global_branch.cnn[0].register_forward_pre_hook(lambda _m, args: seen.append(args[0]))
     depth, points, mask, state = example_inputs(PCFG, batch=2)
-    # The same newest frame with other older ones changes only the flow channels' input.
-    older = torch.cat((depth[:, :1], depth[:, 1:].flip(0)), 1)
-    actor = DeterministicActor(net)
-    assert not torch.allclose(actor(depth, points, mask, state), actor(older, points, mask, state))
+    DeterministicActor(net)(depth, points, mask, state)
+    (x,) = seen
+    t = PCFG.history
+    assert x.shape[1] == t + 2 * (t - 1) == net.global_branch.cnn[0].in_channels
+    inverse = (PCFG.sensing_radius - depth) / PCFG.sensing_radius
+    torch.testing.assert_close(x[:, :t], inverse)
+    torch.testing.assert_close(x[:, t:], depth_flow(inverse))
+    assert x[:, t:].abs().max() > 0.01  # example inputs differ between frames: flow is there
     with pytest.raises(ValueError, match="history >= 2"):
         DNavNetwork(PerceptionConfig(history=1), ncfg)
+    with pytest.raises(ValueError, match="global branch"):
+        NetworkConfig(use_global=False, flow=True)

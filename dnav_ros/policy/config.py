@@ -32,5 +32,7 @@ class NetworkConfig:
     def __post_init__(self) -> None:
         if not (self.use_global or self.use_local):
             raise ValueError("NetworkConfig: at least one of use_global / use_local must be on")
+        if self.flow and not self.use_global:
+            raise ValueError("NetworkConfig: flow is an input of the global branch (use_global)")
         if len(self.cnn_strides) != len(self.cnn_channels):
             raise ValueError("NetworkConfig: cnn_strides needs one entry per cnn_channels entry")

@@ -28,40 +28,46 @@ REGULARISATION = 1e-4
 LIMIT = 2.0  # cells per frame
 
 
-def _neighbours(x: Tensor) -> Tensor:
-    """[..., H, W] -> [..., H + 2, W + 2] padded for 3 x 3 stencils: the azimuth wraps round
-    (the grid spans 360 deg), the elevation repeats its edge rows."""
-    x = torch.cat((x[..., -1:], x, x[..., :1]), dim=-1)
-    return torch.cat((x[..., :1, :], x, x[..., -1:, :]), dim=-2)
+def _wrap(x: Tensor) -> Tensor:
+    """[..., H, W] -> [..., H, W + 2]: one column more on each side, round the azimuth (the
+    grid spans 360 deg)."""
+    return torch.cat((x[..., -1:], x, x[..., :1]), dim=-1)
+
+
+def _gradients(x: Tensor) -> tuple[Tensor, Tensor]:
+    """Spatial derivatives of [..., H, W] in units per cell: central differences, round the
+    azimuth, and one-sided ones at the elevation's edge rows, where the grid ends."""
+    a = _wrap(x)
+    gx = 0.5 * (a[..., 2:] - a[..., :-2])
+    gy = torch.cat((x[..., 1:2, :] - x[..., :1, :],
+                    0.5 * (x[..., 2:, :] - x[..., :-2, :]),
+                    x[..., -1:, :] - x[..., -2:-1, :]), dim=-2)
+    return gx, gy
 
 
 def _box(x: Tensor) -> Tensor:
-    """Sum over each cell's 3 x 3 neighbourhood."""
-    p = _neighbours(x)
-    h, w = x.shape[-2], x.shape[-1]
-    total = torch.zeros_like(x)
-    for i in range(3):
-        for j in range(3):
-            total = total + p[..., i:i + h, j:j + w]
-    return total
+    """Sum over each cell's 3 x 3 neighbourhood: round the azimuth, and only the rows that
+    exist at the elevation's edges."""
+    a = _wrap(x)
+    rows = a[..., :-2] + a[..., 1:-1] + a[..., 2:]
+    zero = torch.zeros_like(rows[..., :1, :])
+    p = torch.cat((zero, rows, zero), dim=-2)
+    return p[..., :-2, :] + p[..., 1:-1, :] + p[..., 2:, :]
 
 
 def depth_flow(grid: Tensor, regularisation: float = REGULARISATION, limit: float = LIMIT
                ) -> Tensor:
     """Lucas-Kanade flow between consecutive frames of ``grid`` [B, T, H, W] (frame 0 the
     newest): [B, 2 (T - 1), H, W], the pairs (0, 1), (1, 2), ... as (u, v) channels each,
-    clipped to +-``limit``
-    (the constants are arguments so that TorchScript compiles them in).
+    clipped to +-``limit`` (the constants are arguments so that TorchScript compiles them in).
 
     A frame is the one before it moved by d = (u, v): V_k(x) = V_{k+1}(x - d), so to first
     order g_x u + g_y v = -(V_k - V_{k+1}), solved in least squares over the 3 x 3 window. The
-    spatial gradients g are central differences averaged over the pair's two frames, which
-    makes the estimate exact to second order (a shifted parabola gives d exactly).
+    spatial gradients g are averaged over the pair's two frames, which makes the estimate
+    exact to second order where the differences are central (a shifted parabola gives d
+    exactly) and to first order at the edge rows (a shifted ramp gives d in every row).
     """
-    p = _neighbours(grid)
-    h, w = grid.shape[-2], grid.shape[-1]
-    gx = 0.5 * (p[..., 1:h + 1, 2:w + 2] - p[..., 1:h + 1, 0:w])  # along azimuth
-    gy = 0.5 * (p[..., 2:h + 2, 1:w + 1] - p[..., 0:h, 1:w + 1])  # along elevation
+    gx, gy = _gradients(grid)
     gx = 0.5 * (gx[:, :-1] + gx[:, 1:])
     gy = 0.5 * (gy[:, :-1] + gy[:, 1:])
     gt = grid[:, :-1] - grid[:, 1:]
