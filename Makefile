@@ -29,7 +29,7 @@ demo: install
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dnav_ros test launch setup.py
 
-# Two pytest-xdist workers, one module each at a time (the DDS tests keep a domain per module):
+# Two pytest-xdist workers, each with its own block of DDS domains, a module on one worker:
 # half the suite waits on processes, DDS and numba's one-off compilation, so two workers fill
 # two cores where one leaves a core idle. TEST_JOBS=0 runs it in one process.
 TEST_JOBS ?= 2

@@ -274,6 +274,17 @@ def test_allow_arm_arms_after_offboard_without_force() -> None:
         assert px4.mode == frames.OFFBOARD and arm.t > px4.commands_of(SET_MODE)[0].t
 
 
+def engaged_once_before(px4: FakePx4, t: float) -> None:
+    """OFFBOARD was requested only before ``t``, and engaging took one accepted request (after
+    temporary rejections only: PX4 refuses a stream that is still too young, which a loaded
+    machine can make the first one)."""
+    offboard = px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)
+    assert offboard and all(c.t < t for c in offboard), "OFFBOARD requested again"
+    results = [c.result for c in offboard]
+    assert results[-1] == frames.MAV_RESULT_ACCEPTED
+    assert set(results[:-1]) <= {frames.MAV_RESULT_TEMPORARILY_REJECTED}
+
+
 def test_stalled_navigator_zero_velocity_then_hold() -> None:
     with bridge(request_offboard=True) as (link, px4, nav, _):
         wait_until(lambda: engaged(link), 4.0, "engaged")
@@ -289,8 +300,7 @@ def test_stalled_navigator_zero_velocity_then_hold() -> None:
         n = len(px4.setpoints)
         nav.resume()  # the navigator comes back: latched, so no OFFBOARD, zero on the wire
         wait_until(lambda: len(px4.setpoints) >= n + 40, 3.0, "2 s more stream")
-        offboard = px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)
-        assert offboard and all(c.t < t_stall for c in offboard)  # none since the stall
+        engaged_once_before(px4, t_stall)
         assert px4.setpoints[-1].vx == 0.0
         ok, message = link.engage()
         assert ok, message
@@ -312,10 +322,7 @@ def test_link_cut_is_reported_and_recovered_without_reengaging() -> None:
         wait_until(lambda: len(px4.setpoints) >= n + 20, 3.0, "stream resumed")
         state = link.state()
         assert state["bridge"] == "disengaged_latched" and "AUTO.LOITER" in state["latch_reason"]
-        # Not one OFFBOARD request since the cut (before it, engaging may have needed a retry
-        # when PX4 found the stream too young: a loaded machine delays the first setpoints).
-        offboard = px4.commands_of(SET_MODE, frames.PX4_MAIN_OFFBOARD)
-        assert offboard and all(c.t < t_cut for c in offboard)
+        engaged_once_before(px4, t_cut)
         assert px4.mode == frames.HOLD
 
 

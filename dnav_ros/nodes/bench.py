@@ -18,6 +18,7 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import NoReturn
 
 import numpy as np
 import rclpy
@@ -165,7 +166,7 @@ def _collect(msg: DiagnosticArray, stages: dict[str, list[float]]) -> None:
                 stages[key].append(float(values[key]))
 
 
-def echo() -> None:
+def echo() -> NoReturn:
     """The floor: subscribes to what the navigator does, and answers every cloud with a zero
     TwistStamped at once (and once a second before the first, so the bench sees it is up)."""
     from dnav_ros.nodes.entry import node_main

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+from typing import NoReturn
 
 from dnav_ros.cli import print_report
 
@@ -78,10 +79,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.set_defaults(func=_demo_flight)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace) -> NoReturn:
     module = importlib.import_module(NODES[args.node])
-    module.main(args.ros_args)
-    return 0
+    module.main(args.ros_args)  # ends the process (nodes/entry.py node_main)
 
 
 def _bag_record(args: argparse.Namespace) -> int:

@@ -110,7 +110,8 @@ def exit_process(status: int) -> NoReturn:
     """
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):  # closed or broken: nothing to save
-            stream.flush()
+        if stream is not None:  # None: started without that file descriptor
+            with contextlib.suppress(OSError, ValueError):  # closed or broken: nothing to save
+                stream.flush()
     ctypes.CDLL(None).fflush(None)
     os._exit(status)

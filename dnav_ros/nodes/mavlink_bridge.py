@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -70,7 +70,7 @@ class MavlinkBridgeNode(Node):
         super().destroy_node()
 
 
-def main(args: Sequence[str] | None = None) -> None:
+def main(args: Sequence[str] | None = None) -> NoReturn:
     """Console entry point ``mavlink_bridge`` (also ``ros2 run dnav_ros mavlink_bridge``)."""
     node_main("mavlink_bridge", MavlinkBridgeNode, args)
 

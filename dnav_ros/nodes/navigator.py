@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
@@ -228,7 +228,7 @@ class NavigatorNode(Node):
         return markers
 
 
-def main(args: Sequence[str] | None = None) -> None:
+def main(args: Sequence[str] | None = None) -> NoReturn:
     """Console entry point ``navigator`` (also ``ros2 run dnav_ros navigator``)."""
     node_main("navigator", NavigatorNode, args)
 

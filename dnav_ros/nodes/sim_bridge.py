@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import torch
@@ -343,7 +343,7 @@ def _spin_until_done(node: SimBridgeNode) -> None:
         spin(node, until=lambda: time.monotonic() >= deadline)
 
 
-def main(args: Sequence[str] | None = None) -> None:
+def main(args: Sequence[str] | None = None) -> NoReturn:
     """Console entry point ``sim_bridge`` (also ``ros2 run dnav_ros sim_bridge``)."""
     node_main("sim_bridge", SimBridgeNode, args, _spin_until_done)
 
