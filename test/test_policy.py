@@ -142,6 +142,13 @@ def test_ablations_build_export_and_run(tmp_path, pcfg, ncfg):
     assert policy.module(*example_inputs(pcfg, batch=2)).shape == (2, 3)
 
 
+def test_a_model_without_a_branch_exports_a_checked_onnx(tmp_path):
+    ncfg = NetworkConfig(use_local=False, flow=True)  # no points, no point_mask in its graph
+    path = tmp_path / "m.pt"
+    export_policy(network(PCFG, ncfg), PCFG, ncfg, path)
+    assert check_onnx(path, path.with_suffix(".onnx"), PCFG) <= 1e-5
+
+
 def test_checkpoint_round_trip(tmp_path):
     net = network(seed=4)
     save_checkpoint(tmp_path / "c.pt", net, PCFG, NCFG, {"steps": 12})

@@ -21,7 +21,11 @@ def check_onnx(torchscript: Path, onnx_path: Path, pcfg: PerceptionConfig, batch
     with torch.inference_mode():
         expected = torch.jit.load(str(torchscript)).eval()(*inputs).numpy()
     session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    got = session.run(None, {n: x.numpy() for n, x in zip(INPUT_NAMES, inputs, strict=True)})[0]
+    # The exporter drops the inputs of a switched-off branch (a global-only model has no
+    # points or point_mask): feed the graph the inputs it declares.
+    declared = {i.name for i in session.get_inputs()}
+    feeds = {n: x.numpy() for n, x in zip(INPUT_NAMES, inputs, strict=True) if n in declared}
+    got = session.run(None, feeds)[0]
     diff = float(np.abs(got - expected).max())
     if diff > ONNX_TOLERANCE:
         raise RuntimeError(f"ONNX and TorchScript actions differ by {diff:.2e} > {ONNX_TOLERANCE}")
