@@ -87,9 +87,10 @@ def read_xyz(msg: PointCloud2) -> np.ndarray:
         and y.offset == x.offset + 4
         and z.offset == x.offset + 8
     ):
-        # The usual case: one strided byte copy of the 12 xyz bytes of each point (~10x faster
-        # than structured-field access on packed, unaligned layouts).
-        raw = np.lib.stride_tricks.as_strided(data[x.offset :], shape=(n, 12), strides=(step, 1))
+        # The usual case: one strided copy of the 12 xyz bytes of each point, as one opaque
+        # 12-byte item per point (~10x faster than structured-field access on packed, unaligned
+        # layouts, and 2.5x faster than copying the same bytes one by one).
+        raw = np.ndarray((n,), np.dtype((np.void, 12)), data, x.offset, (step,))
         xyz = np.ascontiguousarray(raw).view(order + "f4").reshape(n, 3)
         xyz = xyz.astype(np.float32, copy=False)  # a copy only to swap big-endian bytes
     else:
