@@ -173,8 +173,10 @@ def test_a_scenario_mixture_splits_the_envs_and_reports_each(tmp_path):
     assert last["episodes"] == short + long
 
 
-@pytest.mark.parametrize("stage, envs", [("base", 8), ("imitate", 9)])
-def test_a_mixture_needs_the_imitate_stage_and_an_even_split(stage, envs):
+@pytest.mark.parametrize("stage", ["base", "imitate"])
+def test_a_mixture_needs_an_even_split(stage):
     with pytest.raises(ValueError, match="mixture"):
-        TrainConfig(stage=stage, scenario="dense_static,medium_dynamic", envs=envs, rollouts=16,
+        TrainConfig(stage=stage, scenario="dense_static,medium_dynamic", envs=9, rollouts=16,
                     mini_batches=1, dagger_batch=8)
+    TrainConfig(stage=stage, scenario="dense_static,medium_dynamic", envs=8, rollouts=16,
+                mini_batches=1, dagger_batch=8)

@@ -101,6 +101,30 @@ def test_training_with_simulator_workers(tmp_path, monkeypatch):
     assert not any(p.is_alive() for p in env._procs)  # train() stopped its workers
 
 
+def test_ppo_on_a_scenario_mixture_gives_each_scenario_a_worker(tmp_path, monkeypatch):
+    """Two scenarios of 4 envs each (6- and 10-step horizons): one worker per scenario, whatever
+    sim_workers says, each flying its own scenario."""
+    from dnav_ros.sim.parallel import ParallelNavEnv
+    from dnav_ros.train import trainer
+
+    names = []
+    for name, horizon in (("short", 6), ("long", 10)):
+        (tmp_path / f"{name}.yaml").write_text(
+            f"name: {name}\nhorizon: {horizon}\nworld:\n  n_static: 0\n")
+        names.append(str(tmp_path / f"{name}.yaml"))
+    built = []
+    trainer_make_env = trainer.make_env
+    monkeypatch.setattr(trainer, "make_env",
+                        lambda *a, **k: built.append(trainer_make_env(*a, **k)) or built[-1])
+    tcfg = TrainConfig(scenario=",".join(names), envs=8, timesteps=20, rollouts=10,
+                       mini_batches=4, log_seconds=0.0, compile=False)
+    _, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run"))
+    (env,) = built
+    assert isinstance(env, ParallelNavEnv) and env.workers == 2 and env.shares == [(0, 4), (4, 8)]
+    # Each share ended episodes at its own horizon: 4 x 3 short ones and 4 x 2 long ones.
+    assert extra["episodes"] == 4 * (20 // 6) + 4 * (20 // 10)
+
+
 def test_resume_keeps_the_runs_own_settings(tmp_path):
     """`dnav train --run R --resume` continues R to the length (and stage) it was started
     with; flags given with it still win."""

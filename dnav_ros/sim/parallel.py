@@ -53,17 +53,21 @@ def default_workers(batch_size: int, device: torch.device | str | None = None) -
 
 
 def make_env(
-    cfg: SimConfig,
+    cfg: SimConfig | Sequence[SimConfig],
     perception: PerceptionConfig | None = None,
     batch_size: int = 1,
     seed: int = 0,
     device: torch.device | str | None = None,
     workers: int | None = None,
 ) -> NavEnv | ParallelNavEnv:
-    """A NavEnv, or a ParallelNavEnv when ``workers`` (default: :func:`default_workers`) > 1."""
+    """A NavEnv, or a ParallelNavEnv when ``workers`` (default: :func:`default_workers`) > 1.
+    Several configurations (a scenario mixture) always get a ParallelNavEnv, one worker each."""
     device = torch.device(device) if device is not None else default_device()
+    mixture = not isinstance(cfg, SimConfig)
+    if mixture:
+        workers = len(cfg)
     workers = default_workers(batch_size, device) if workers is None else workers
-    if workers <= 1:
+    if workers <= 1 and not mixture:
         return NavEnv(cfg, perception, batch_size, seed, device)
     if device.type != "cpu":
         raise ValueError("simulator workers run on the CPU; use workers=1 (or device='cpu')")
@@ -163,6 +167,9 @@ class ParallelNavEnv:
     """NavEnv's ``reset``/``step`` (auto-reset, batched tensors) over B envs split into
     ``workers`` contiguous shares, each a NavEnv in its own process on one CPU thread.
 
+    ``cfg`` may also be a sequence of configurations, a scenario mixture: one share (and
+    worker) each, equal in size, on the same perception; ``self.cfg`` is then the first.
+
     Steps return copies, so results stay valid after the next step. No snapshot/restore and no
     access to the workers' state beyond :meth:`call`; ``close`` (or leaving a ``with`` block,
     or garbage collection) stops the workers.
@@ -170,17 +177,23 @@ class ParallelNavEnv:
 
     def __init__(
         self,
-        cfg: SimConfig,
+        cfg: SimConfig | Sequence[SimConfig],
         perception: PerceptionConfig | None = None,
         batch_size: int = 1,
         seed: int = 0,
         workers: int = 2,
     ) -> None:
+        mixture = not isinstance(cfg, SimConfig)
+        configs = list(cfg) if mixture else [cfg] * workers
+        if mixture and (len(configs) != workers or batch_size % workers):
+            raise ValueError(f"a mixture of {len(configs)} scenarios needs as many workers "
+                             f"(not {workers}) and a batch divisible by them (not {batch_size})")
         if not 1 <= workers <= batch_size:
             raise ValueError(f"workers must be in 1..batch_size ({batch_size}), not {workers}")
-        self.cfg = cfg
-        self.pcfg = perception or cfg.perception()
-        cfg.check_perception(self.pcfg)
+        self.cfg = configs[0]
+        self.pcfg = perception or self.cfg.perception()
+        for c in configs:
+            c.check_perception(self.pcfg)
         self.batch_size = batch_size
         self.seed = seed
         self.device = torch.device("cpu")
@@ -193,10 +206,10 @@ class ParallelNavEnv:
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
         with mock.patch.dict(os.environ, _SINGLE_THREADED):
-            for lo, hi in self.shares:
+            for (lo, hi), share_cfg in zip(self.shares, configs, strict=True):
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(
-                    target=_serve, args=(child, cfg, self.pcfg, seed, lo, hi, self._shared),
+                    target=_serve, args=(child, share_cfg, self.pcfg, seed, lo, hi, self._shared),
                     name=f"dnav-sim-{lo}-{hi}", daemon=True,
                 )
                 proc.start()

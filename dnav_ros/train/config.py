@@ -16,9 +16,10 @@ class TrainConfig:
     # whose YAML sets R_func and the way-goal targets);
     # "imitate": DAgger (of the PPO settings below it uses rollouts, the fit period, and
     # grad_norm_clip; it simulates in its own process, sim_workers does not apply)
-    # Empty: the stage's scenario (medium_dynamic / ring_crossing). The imitate stage also takes
-    # a comma-separated mixture ("dense_static,complex_dynamic"): its envs are split evenly, one
-    # simulator per scenario, and their labels share one buffer.
+    # Empty: the stage's scenario (medium_dynamic / ring_crossing). Also a comma-separated
+    # mixture ("dense_static,complex_dynamic"): the envs are split evenly, one simulator per
+    # scenario (for PPO one simulator worker each, so sim_workers does not apply); DAgger's
+    # labels share one buffer, PPO's rollouts one update.
     scenario: str = ""
     envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
     timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
@@ -52,6 +53,11 @@ class TrainConfig:
     # with it; its imitation error, ~0.15 per axis, is the noise it is already used to.
     # 0: the init's std. A resumed run keeps its own.
     exploration_std: float = 0.0
+    # PPO's critic reads the simulator's ground truth (expert/privileged.py: the UAV's true
+    # motion toward its target, the nearest obstacles' position, extent and motion) through an
+    # MLP of its own, instead of sharing the D-Nav network's trunk: an asymmetric critic, for
+    # training only (the exported policy is the same network either way).
+    privileged_critic: bool = False
     # Chance that a training episode has a roof (at 3.0-4.5 m, WorldConfig.ceiling_height). The
     # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
     # low indoor halls must still work, so some episodes have one.
@@ -103,9 +109,9 @@ class TrainConfig:
         if self.exploration_std < 0:
             raise ValueError("TrainConfig: exploration_std >= 0 (0: the init's own)")
         names = self.scenario_names
-        if len(names) > 1 and (self.stage != "imitate" or self.envs % len(names)):
-            raise ValueError(f"TrainConfig: a scenario mixture ({self.scenario}) needs stage "
-                             "'imitate' and envs divisible by the number of scenarios")
+        if len(names) > 1 and self.envs % len(names):
+            raise ValueError(f"TrainConfig: a scenario mixture ({self.scenario}) needs envs "
+                             "divisible by the number of scenarios")
         if self.dagger_buffer < max(self.envs, self.dagger_batch):
             # Smaller, and a tick's labels would overwrite each other or no minibatch fit.
             raise ValueError("TrainConfig: dagger_buffer must hold a tick's labels (envs) and "

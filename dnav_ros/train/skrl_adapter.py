@@ -12,6 +12,7 @@ from skrl.envs.wrappers.torch.base import Wrapper
 from skrl.models.torch import DeterministicMixin, GaussianMixin, Model
 from torch import Tensor
 
+from dnav_ros.expert.privileged import privileged_state, state_size
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.network import DNavNetwork
@@ -51,14 +52,20 @@ class EpisodeStats:
 class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
-    def __init__(self, env: NavEnv | ParallelNavEnv, success_value: float = 0.0) -> None:
+    def __init__(self, env: NavEnv | ParallelNavEnv, success_value: float = 0.0,
+                 privileged: bool = False) -> None:
         """``success_value``: added to the reward of a step that pays R_g, for learning only
-        (TrainConfig.success_hold); the logged reward terms stay the simulator's."""
+        (TrainConfig.success_hold); the logged reward terms stay the simulator's.
+        ``privileged``: :meth:`state` is the simulator's ground truth
+        (:func:`~dnav_ros.expert.privileged.privileged_state`), for an asymmetric critic."""
         super().__init__(env)
         self.success_value = success_value
         self.layout = ObservationLayout(env.pcfg)
         self._observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (self.layout.size,))
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (3,))
+        self._state_space = (gymnasium.spaces.Box(-np.inf, np.inf, (state_size(N_NEAR),))
+                             if privileged else None)
+        self._state: Tensor | None = None
         self.stats = EpisodeStats()
         self.split = Split()  # the learner's wall time: simulator here, inference and update
 
@@ -74,12 +81,30 @@ class SkrlNavEnv(Wrapper):
     def action_space(self) -> gymnasium.Space:
         return self._action_space
 
+    @property
+    def state_space(self) -> gymnasium.Space | None:
+        return self._state_space
+
     def reset(self) -> tuple[Tensor, dict[str, Any]]:
-        return self.layout.pack(self._env.reset()), {}
+        obs = self.layout.pack(self._env.reset())
+        self._read_state()
+        return obs, {}
+
+    def _read_state(self) -> None:
+        """The ground truth after a reset or step (the auto-reset's new episodes included):
+        in the simulator's own process, or in each worker's."""
+        if self._state_space is None:
+            return
+        if isinstance(self._env, ParallelNavEnv):
+            state = np.concatenate(self._env.call(privileged_state))
+        else:
+            state = privileged_state(self._env)
+        self._state = torch.from_numpy(state).to(self.device)
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
         with self.split("simulator"):
             result = self._env.step(actions)
+            self._read_state()
         info: dict[str, Any] = {}
         if result.episodes:
             self.stats.add(result.episodes)
@@ -107,14 +132,37 @@ class SkrlNavEnv(Wrapper):
             return result.reward
         return result.reward + self.success_value * (result.terms["goal"] > 0)
 
-    def state(self) -> None:
-        return None
+    def state(self) -> Tensor | None:
+        return self._state
 
     def render(self, *args: Any, **kwargs: Any) -> None:
         return None
 
     def close(self) -> None:
         self._env.close()
+
+
+N_NEAR = 8  # obstacles in the privileged critic's state
+
+
+class PrivilegedValue(DeterministicMixin, Model):
+    """An asymmetric critic: an MLP on the simulator's ground truth (skrl's ``states``), not on
+    the observation; the policy stays the D-Nav network. Training only: the exported model
+    never carries it."""
+
+    def __init__(self, observation_space: gymnasium.Space, action_space: gymnasium.Space,
+                 state_space: gymnasium.Space, device: torch.device, hidden: int = 256) -> None:
+        Model.__init__(self, observation_space=observation_space, action_space=action_space,
+                       state_space=state_space, device=device)
+        DeterministicMixin.__init__(self, clip_actions=False, role="value")
+        self.net = torch.nn.Sequential(
+            torch.nn.Linear(state_space.shape[0], hidden), torch.nn.ELU(),
+            torch.nn.Linear(hidden, hidden), torch.nn.ELU(),
+            torch.nn.Linear(hidden, 1),
+        ).to(device)
+
+    def compute(self, inputs: dict[str, Any], role: str = "") -> tuple[Tensor, dict[str, Any]]:
+        return self.net(inputs["states"]), {}
 
 
 class PolicyValueModel(GaussianMixin, DeterministicMixin, Model):

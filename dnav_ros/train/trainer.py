@@ -37,7 +37,7 @@ from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.parallel import make_env
 from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig
-from dnav_ros.train.skrl_adapter import PolicyValueModel, SkrlNavEnv
+from dnav_ros.train.skrl_adapter import PolicyValueModel, PrivilegedValue, SkrlNavEnv
 
 
 class DNavPPO(PPO):
@@ -72,7 +72,7 @@ class DNavPPO(PPO):
 
     def _update(self, timestep: int, timesteps: int) -> None:
         """skrl's update; during the critic warm-up (TrainConfig.critic_warmup_steps) with
-        everything but the critic head frozen, the learning rate schedule held (the KL of a
+        everything but the critic (head) frozen, the learning rate schedule held (the KL of a
         frozen actor is zero, which would drive the KL-adaptive rate to its maximum) and no
         value clipping: skrl clips the prediction to within value_clip of the rollout's value
         re-normalised by the updated running scaler, so a critic that starts far from the
@@ -84,6 +84,8 @@ class DNavPPO(PPO):
                   if not name.startswith("critic.") and p.requires_grad]
         rates = [group["lr"] for group in self.optimizer.param_groups]
         schedule = self.scheduler.state_dict() if self.scheduler else None
+        if self.value is not self.policy:  # a critic of its own: the whole actor waits
+            frozen = [p for p in self.policy.parameters() if p.requires_grad]
         value_clip = self.cfg.value_clip
         for p in frozen:
             p.requires_grad_(False)
@@ -201,7 +203,9 @@ def build(
     ncfg: NetworkConfig | None = None,
     device: str | None = None,
 ) -> tuple[DNavPPO, SkrlNavEnv, SequentialTrainerCfg, PerceptionConfig, NetworkConfig]:
-    sim = training_scenario(tcfg)
+    # A mixture: one simulator worker per scenario, the envs split evenly (same rewards).
+    sims = [training_scenario(tcfg, name) for name in tcfg.scenario_names]
+    sim = sims[0]
     pcfg = pcfg or sim.perception()
     ncfg = ncfg or NetworkConfig()
     # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
@@ -212,12 +216,21 @@ def build(
         device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
     seed = tcfg.seed + skrl_config.torch.rank
     env = SkrlNavEnv(
-        make_env(sim, pcfg, tcfg.envs, seed, device, workers=tcfg.sim_workers),
+        make_env(sims if len(sims) > 1 else sim, pcfg, tcfg.envs, seed, device,
+                 workers=tcfg.sim_workers),
         success_value=success_hold_value(tcfg, sim) if tcfg.success_hold else 0.0,
+        privileged=tcfg.privileged_critic,
     )
     torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
     compile_network(model.network, tcfg.compile)
+    value: PolicyValueModel | PrivilegedValue = model
+    states: dict = {}
+    if tcfg.privileged_critic:
+        value = PrivilegedValue(env.observation_space, env.action_space, env.state_space,
+                                env.device)
+        states = {"state_preprocessor": RunningStandardScaler,
+                  "state_preprocessor_kwargs": {"size": env.state_space, "device": env.device}}
     cfg = PPO_CFG(
         rollouts=tcfg.rollouts,
         learning_epochs=tcfg.learning_epochs,
@@ -229,6 +242,7 @@ def build(
         learning_rate_scheduler_kwargs={"kl_threshold": tcfg.kl_target},
         value_preprocessor=RunningStandardScaler,
         value_preprocessor_kwargs={"size": 1, "device": env.device},
+        **states,
         grad_norm_clip=tcfg.grad_norm_clip,
         ratio_clip=tcfg.ratio_clip,
         value_clip=tcfg.value_clip,
@@ -244,9 +258,10 @@ def build(
     )
     memory = RandomMemory(memory_size=tcfg.rollouts, num_envs=tcfg.envs, device=env.device)
     agent = DNavPPO(
-        models={"policy": model, "value": model},
+        models={"policy": model, "value": value},
         memory=memory,
         observation_space=env.observation_space,
+        state_space=env.state_space,
         action_space=env.action_space,
         device=env.device,
         cfg=cfg,
