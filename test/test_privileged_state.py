@@ -62,12 +62,69 @@ def test_obstacles_come_nearest_first_and_far_ones_are_left_out() -> None:
     assert [slot(state, k)[0] for k in range(3)] == [1.0, 1.0, 0.0]
 
 
+def test_the_state_does_not_change_when_the_scene_turns_about_the_uav() -> None:
+    """The frame follows the heading to the target: a yawed box, a mover and the goal, all
+    turned 30 deg about the UAV with its velocity, give the same state (cos and sin terms)."""
+    def scene(turn: float) -> np.ndarray:
+        env = hand_built(n_static=2, n_linear=2)
+        c, s = math.cos(turn), math.sin(turn)
+
+        def at(dx: float, dy: float) -> tuple[float, float]:
+            return 20.0 + c * dx - s * dy, 20.0 + s * dx + c * dy
+
+        w = env.world
+        yaw = 0.4 + turn
+        w.boxes[0, 0] = (*at(2.5, 1.0), 1.0, 0.6, 0.3, 1.0, math.cos(yaw), math.sin(yaw))
+        cyl = w.lin_cyl.start
+        w.cylinders[0, cyl] = (*at(-1.0, 3.0), 0.0, 3.0, 0.4)
+        mover = w.mover_speed.shape[1] - 1
+        w.mover_target[0, mover] = at(9.0, 3.0)
+        w.mover_speed[0, mover] = 1.2
+        place(env, (20.0, 20.0, 1.5), (*at(12.0, 5.0), 2.0))
+        env.vehicle.velocity[0] = torch.tensor([c * 1.5 - s * 0.5, s * 1.5 + c * 0.5, 0.3])
+        return privileged_state(env, n_near=3)
+
+    straight, turned = scene(0.0), scene(math.radians(30.0))
+    assert straight[0, 7] == 1.0 and straight[0, 18] == 1.0  # both obstacles present
+    np.testing.assert_allclose(turned, straight, atol=1e-4)
+
+
 def test_bad_input_gives_a_zero_row_not_an_exception() -> None:
     env = hand_built()
     place(env, (10.0, 20.0, 1.5), (10.0, 35.0, 1.5))
     env.vehicle.position[0, 0] = float("nan")
-    state = privileged_state(env)
+    state = privileged_state(env, n_near=8)
     assert np.isfinite(state).all() and not state.any()
+
+
+def test_workers_give_the_state_an_in_process_simulator_gives() -> None:
+    """SkrlNavEnv's state from two simulator workers (share order) is the in-process one for
+    the same seed after a reset (the layouts are per env), and after a step that ended every
+    episode (a one-step horizon) it describes the new episodes."""
+    import dataclasses
+
+    from dnav_ros.sim.config import load_scenario
+    from dnav_ros.sim.env import NavEnv
+    from dnav_ros.sim.parallel import ParallelNavEnv
+    from dnav_ros.train.skrl_adapter import SkrlNavEnv
+
+    cfg = dataclasses.replace(load_scenario("medium_dynamic"), horizon=1)
+    single = SkrlNavEnv(NavEnv(cfg, batch_size=4, seed=5, device="cpu"), privileged=True)
+    pool = SkrlNavEnv(ParallelNavEnv(cfg, batch_size=4, seed=5, workers=2), privileged=True)
+    try:
+        single.reset()
+        pool.reset()
+        assert single.state().shape == (4, single.state_space.shape[0])
+        np.testing.assert_allclose(pool.state().numpy(), single.state().numpy(), atol=1e-5)
+        before = single.state().clone()
+        single.step(torch.zeros(4, 3))
+        env = single._env
+        gap = (env.target - env.vehicle.position)[:, :2].norm(dim=1)
+        np.testing.assert_allclose(single.state()[:, 0].numpy(), gap.numpy(), atol=1e-4)
+        assert not torch.equal(single.state(), before)  # new layouts
+    finally:
+        single.close()
+        pool.close()
 
 
 def test_ppo_with_the_privileged_critic_trains_the_critic_not_the_exported_network(tmp_path):
@@ -86,10 +143,6 @@ def test_ppo_with_the_privileged_critic_trains_the_critic_not_the_exported_netwo
     agent, env, _, pcfg, ncfg = build(tcfg, tmp_path / "fresh")
     assert isinstance(agent.value, PrivilegedValue)
     assert agent.value.net[0].in_features == UAV_ENTRIES + N_NEAR * OBSTACLE_ENTRIES
-    env.reset()
-    np.testing.assert_allclose(env.state().numpy(), privileged_state(env._env))
-    env.step(torch.zeros(4, 3))
-    np.testing.assert_allclose(env.state().numpy(), privileged_state(env._env))
     env.close()
     init = tmp_path / "init.pt"
     save_checkpoint(init, agent.policy.network, pcfg, ncfg)
@@ -109,5 +162,8 @@ def test_ppo_with_the_privileged_critic_trains_the_critic_not_the_exported_netwo
     saved = torch.load(run / AGENT_STATE, weights_only=False)["value"]
     assert saved.keys() == critic.keys() == fresh.state_dict().keys()
     assert any(not torch.equal(v, critic[k]) for k, v in saved.items())  # it kept learning
+    # What --resume loads: the critic and its input's running statistics are in the agent file.
+    modules = torch.load(run / AGENT_STATE, weights_only=False)
+    assert {"policy", "value", "state_preprocessor"} <= modules.keys()
     train(TrainConfig(**{**tcfg.__dict__, "timesteps": 48}), run, resume=True)
     assert load_checkpoint(run / "checkpoint.pt")[3]["step"] == 48

@@ -117,7 +117,7 @@ def test_ppo_on_a_scenario_mixture_gives_each_scenario_a_worker(tmp_path, monkey
     monkeypatch.setattr(trainer, "make_env",
                         lambda *a, **k: built.append(trainer_make_env(*a, **k)) or built[-1])
     tcfg = TrainConfig(scenario=",".join(names), envs=8, timesteps=20, rollouts=10,
-                       mini_batches=4, log_seconds=0.0, compile=False)
+                       mini_batches=4, log_seconds=0.0, compile=False, sim_workers=3)
     _, _, _, extra = load_checkpoint(train(tcfg, tmp_path / "run"))
     (env,) = built
     assert isinstance(env, ParallelNavEnv) and env.workers == 2 and env.shares == [(0, 4), (4, 8)]

@@ -62,7 +62,7 @@ class Expert:
             self.fields = None  # another batch, arena or target count: every route anew
         new = env.steps == 0
         flown = env.vehicle.velocity if self.cfg.previous == "velocity" else env.commands[0]
-        self.previous = _f64(flown)
+        self.previous = host_f64(flown)
         self.previous[new] = np.nan
         self._route(env, np.ones(b, bool) if self.fields is None else new)
         command, _, worst = self._run(env, np.full((b, 3), np.nan))
@@ -94,15 +94,15 @@ class Expert:
         arrive = min(sim.success_radius, env.pcfg.waypoint_threshold)
         command, cost, worst = np.zeros((b, 3)), np.empty(b), np.empty(b)
         kernels.plan((
-            _f64(vehicle.position), _f64(vehicle.velocity), _f64(vehicle.tau), _f64(env.target),
-            axes, active, self.fields, c.route_cell, world.ceiling, self.previous, world.boxes,
-            world.cylinders, world.spheres, world.capsules, world.lin_boxes.start,
-            world.lin_cyl.start, world.rot_boxes.start, world.mover_target, world.mover_speed,
-            world.rot_rate, world.ball_velocity, np.asarray(sim.world.size, np.float64),
-            self.speeds, self.grid_heading, self.grid_climb, self.grid_speed, sim.dt, substeps,
-            checks, commit, check_s, sim.vehicle.max_speed, sim.vehicle.max_accel,
-            c.visible_radius, sim.collision_radius + c.margin, c.clear_below, c.margin_growth,
-            c.influence,
+            host_f64(vehicle.position), host_f64(vehicle.velocity), host_f64(vehicle.tau),
+            host_f64(env.target), axes, active, self.fields, c.route_cell, world.ceiling,
+            self.previous, world.boxes, world.cylinders, world.spheres, world.capsules,
+            world.lin_boxes.start, world.lin_cyl.start, world.rot_boxes.start,
+            world.mover_target, world.mover_speed, world.rot_rate, world.ball_velocity,
+            np.asarray(sim.world.size, np.float64), self.speeds, self.grid_heading,
+            self.grid_climb, self.grid_speed, sim.dt, substeps, checks, commit, check_s,
+            sim.vehicle.max_speed, sim.vehicle.max_accel, c.visible_radius,
+            sim.collision_radius + c.margin, c.clear_below, c.margin_growth, c.influence,
             arrive, c.barrier_weight, c.smooth_weight, c.axis_weight, forced, command, cost,
             worst,
         ))
@@ -148,5 +148,6 @@ class Expert:
         return act
 
 
-def _f64(t: Tensor) -> np.ndarray:
+def host_f64(t: Tensor) -> np.ndarray:
+    """A tensor on any device as the contiguous float64 numpy array the kernels read."""
     return np.ascontiguousarray(t.detach().to("cpu", torch.float64).numpy())

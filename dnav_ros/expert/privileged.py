@@ -13,7 +13,10 @@ distance to the target; forward, left and up velocity; height above the floor; r
 flight volume's top), then ``n_near`` obstacles by increasing signed distance, 11 entries each:
 present (1, or 0 for an empty slot), signed distance, centre forward and left, bottom and top
 relative to the UAV's height, footprint radius, forward, left and up velocity, yaw rate. An
-empty slot is zeros with the signed distance at the gathering radius.
+empty slot is zeros with the signed distance at the gathering radius (or at the farthest present
+obstacle's, if that is farther: obstacles are gathered by their footprint circle, so a long bar
+may be present beyond the radius), so that empty always reads farthest. A row with a non-finite
+position, velocity or target is all zeros.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import numba as nb
 import numpy as np
 
 from dnav_ros.expert.kernels import _ROW, _gather
+from dnav_ros.expert.planner import host_f64
 from dnav_ros.jit import JIT, launch
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.sim.kernels.geometry import footprint, sdf, z_extent
@@ -62,17 +66,18 @@ def _state_envs(lo, hi, positions, velocities, targets, boxes, cylinders, sphere
         row[0] = math.sqrt(tx * tx + ty * ty)
         row[1] = targets[b, 2] - pz
         row[2], row[3], row[4] = c * vx + s * vy, -s * vx + c * vy, velocities[b, 2]
-        row[5], row[6] = pz, min(top[b], 1e3) - pz
+        row[5], row[6] = pz, top[b] - pz
         n = _gather(b, boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box,
                     mover_target, mover_speed, rot_rate, ball_velocity, px, py, radius,
                     vis_kind, vis_rows, vis_motion)
         for i in range(n):
             dist[i] = sdf(vis_kind[i], px, py, pz, vis_rows, i)
         order = np.argsort(dist[:n])
+        farthest = max(radius, dist[order[n - 1]]) if n else radius
         for slot in range(n_near):
             k = UAV_ENTRIES + slot * OBSTACLE_ENTRIES
             if slot >= n:
-                row[k + 1] = radius
+                row[k + 1] = farthest
                 continue
             i = order[slot]
             kind = vis_kind[i]
@@ -99,18 +104,16 @@ def _state_parallel(chunks, positions, velocities, targets, boxes, cylinders, sp
                     out)
 
 
-def privileged_state(env: NavEnv, n_near: int = 8, radius: float = 6.0) -> np.ndarray:
+def privileged_state(env: NavEnv, n_near: int, radius: float = 6.0) -> np.ndarray:
     """[B, state_size(n_near)] float32 ground truth of every env now (the layout above); the
     obstacles are those whose footprint lies within ``radius`` m of the UAV horizontally."""
     world, vehicle = env.world, env.vehicle
-    size = env.cfg.world.size
-    top = np.minimum(np.asarray(world.ceiling, np.float64), size[2])
+    top = np.minimum(np.asarray(world.ceiling, np.float64), env.cfg.world.size[2])
     out = np.empty((env.batch_size, state_size(n_near)))
     launch(_state_envs, _state_parallel, env.batch_size, (
-        vehicle.position.double().numpy(), vehicle.velocity.double().numpy(),
-        env.target.double().numpy(), world.boxes, world.cylinders, world.spheres,
-        world.capsules, world.lin_boxes.start, world.lin_cyl.start, world.rot_boxes.start,
-        world.mover_target, world.mover_speed, world.rot_rate, world.ball_velocity, top,
-        float(radius), n_near, out,
+        host_f64(vehicle.position), host_f64(vehicle.velocity), host_f64(env.target),
+        world.boxes, world.cylinders, world.spheres, world.capsules, world.lin_boxes.start,
+        world.lin_cyl.start, world.rot_boxes.start, world.mover_target, world.mover_speed,
+        world.rot_rate, world.ball_velocity, top, float(radius), n_near, out,
     ))
     return out.astype(np.float32)

@@ -87,9 +87,9 @@ def read_xyz(msg: PointCloud2) -> np.ndarray:
         and y.offset == x.offset + 4
         and z.offset == x.offset + 8
     ):
-        # The usual case: one strided copy of the 12 xyz bytes of each point, as one opaque
-        # 12-byte item per point (~10x faster than structured-field access on packed, unaligned
-        # layouts, and 2.5x faster than copying the same bytes one by one).
+        # The usual case: one strided copy of the 12 xyz bytes of each point, each point's
+        # bytes one opaque 12-byte item: numpy then moves one item per point, not twelve 1-byte
+        # elements, and needs no per-field access (slow on packed, unaligned layouts).
         raw = np.ndarray((n,), np.dtype((np.void, 12)), data, x.offset, (step,))
         xyz = np.ascontiguousarray(raw).view(order + "f4").reshape(n, 3)
         xyz = xyz.astype(np.float32, copy=False)  # a copy only to swap big-endian bytes

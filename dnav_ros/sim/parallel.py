@@ -65,6 +65,9 @@ def make_env(
     device = torch.device(device) if device is not None else default_device()
     mixture = not isinstance(cfg, SimConfig)
     if mixture:
+        if device.type != "cpu":
+            raise ValueError("a scenario mixture simulates in CPU worker processes, one per "
+                             "scenario; train it with device 'cpu'")
         workers = len(cfg)
     workers = default_workers(batch_size, device) if workers is None else workers
     if workers <= 1 and not mixture:
@@ -185,7 +188,7 @@ class ParallelNavEnv:
     ) -> None:
         mixture = not isinstance(cfg, SimConfig)
         configs = list(cfg) if mixture else [cfg] * workers
-        if mixture and (len(configs) != workers or batch_size % workers):
+        if mixture and (not configs or len(configs) != workers or batch_size % workers):
             raise ValueError(f"a mixture of {len(configs)} scenarios needs as many workers "
                              f"(not {workers}) and a batch divisible by them (not {batch_size})")
         if not 1 <= workers <= batch_size:

@@ -18,8 +18,8 @@ class TrainConfig:
     # grad_norm_clip; it simulates in its own process, sim_workers does not apply)
     # Empty: the stage's scenario (medium_dynamic / ring_crossing). Also a comma-separated
     # mixture ("dense_static,complex_dynamic"): the envs are split evenly, one simulator per
-    # scenario (for PPO one simulator worker each, so sim_workers does not apply); DAgger's
-    # labels share one buffer, PPO's rollouts one update.
+    # scenario (for PPO one CPU simulator worker each, so sim_workers does not apply, and
+    # one reward for all); DAgger's labels share one buffer, PPO's rollouts one update.
     scenario: str = ""
     envs: int = 64  # parallel simulated UAVs (use many more on a GPU)
     timesteps: int = 20_000  # vectorised steps (env-steps = timesteps * envs)
@@ -123,7 +123,7 @@ class TrainConfig:
 
     @property
     def scenario_names(self) -> tuple[str, ...]:
-        """The scenarios trained in (several only for an imitate mixture)."""
+        """The scenarios trained in (several for a mixture)."""
         return tuple(name.strip() for name in self.scenario_name.split(","))
 
 

@@ -49,6 +49,9 @@ class EpisodeStats:
         }
 
 
+N_NEAR = 8  # obstacles in the privileged critic's state
+
+
 class SkrlNavEnv(Wrapper):
     """NavEnv (auto-resetting, batched) behind skrl's vectorised-env interface."""
 
@@ -91,14 +94,16 @@ class SkrlNavEnv(Wrapper):
         return obs, {}
 
     def _read_state(self) -> None:
-        """The ground truth after a reset or step (the auto-reset's new episodes included):
-        in the simulator's own process, or in each worker's."""
+        """The ground truth after a reset or step, in the simulator's own process or in each
+        worker's. Where an episode just ended it is the next episode's first state, as the
+        observation is (NavEnv resets in place), so skrl's bootstrap of a truncated episode
+        values that state; at the 1,500-step horizon truncations are rare."""
         if self._state_space is None:
             return
         if isinstance(self._env, ParallelNavEnv):
-            state = np.concatenate(self._env.call(privileged_state))
+            state = np.concatenate(self._env.call(privileged_state, N_NEAR))
         else:
-            state = privileged_state(self._env)
+            state = privileged_state(self._env, N_NEAR)
         self._state = torch.from_numpy(state).to(self.device)
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
@@ -140,9 +145,6 @@ class SkrlNavEnv(Wrapper):
 
     def close(self) -> None:
         self._env.close()
-
-
-N_NEAR = 8  # obstacles in the privileged critic's state
 
 
 class PrivilegedValue(DeterministicMixin, Model):

@@ -80,12 +80,13 @@ class DNavPPO(PPO):
         if self.start_step + timestep >= self.tcfg.critic_warmup_steps:
             super().update(timestep=timestep, timesteps=timesteps)
             return
-        frozen = [p for name, p in self.policy.network.named_parameters()
-                  if not name.startswith("critic.") and p.requires_grad]
+        if self.value is self.policy:  # the shared trunk waits with the actor
+            frozen = [p for name, p in self.policy.network.named_parameters()
+                      if not name.startswith("critic.") and p.requires_grad]
+        else:  # a critic of its own: the whole policy network waits
+            frozen = [p for p in self.policy.parameters() if p.requires_grad]
         rates = [group["lr"] for group in self.optimizer.param_groups]
         schedule = self.scheduler.state_dict() if self.scheduler else None
-        if self.value is not self.policy:  # a critic of its own: the whole actor waits
-            frozen = [p for p in self.policy.parameters() if p.requires_grad]
         value_clip = self.cfg.value_clip
         for p in frozen:
             p.requires_grad_(False)
@@ -203,9 +204,12 @@ def build(
     ncfg: NetworkConfig | None = None,
     device: str | None = None,
 ) -> tuple[DNavPPO, SkrlNavEnv, SequentialTrainerCfg, PerceptionConfig, NetworkConfig]:
-    # A mixture: one simulator worker per scenario, the envs split evenly (same rewards).
+    # A mixture: one simulator worker per scenario, the envs split evenly, one reward.
     sims = [training_scenario(tcfg, name) for name in tcfg.scenario_names]
     sim = sims[0]
+    if any(s.reward != sim.reward for s in sims):
+        raise ValueError(f"the scenarios of {tcfg.scenario} define different rewards; a PPO "
+                         "mixture learns one")
     pcfg = pcfg or sim.perception()
     ncfg = ncfg or NetworkConfig()
     # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
