@@ -24,6 +24,7 @@ from dnav_ros.nodes.pointcloud import make_cloud
 
 N = 30
 DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+DEEP_RELIABLE = QoSProfile(depth=1000)
 DOMAIN = own_domain(2)
 
 
@@ -94,9 +95,10 @@ def test_record_info_play_round_trip(tmp_path):
     with RosHarness(DOMAIN) as ros:
         node = ros.node("bag_sink")
         for topic, msg_type in (("/cloud", PointCloud2), ("/odom", Odometry), ("/note", String)):
-            # Best effort like the recording, but deep: a sink that lags for a moment must not
-            # lose what the player sent at twice the recorded rate.
-            qos = DEEP_SENSOR if topic == "/cloud" else 10
+            # The recorded reliability, but deep: a sink that lags for a moment must not lose
+            # what the player sent at twice the recorded rate (a loaded CI machine once lost
+            # ten odometry messages, 70 ms of playback, from a depth-10 queue).
+            qos = DEEP_SENSOR if topic == "/cloud" else DEEP_RELIABLE
             node.create_subscription(msg_type, topic,
                                      lambda m, t=topic: received[t].append(m), qos)
         player = dnav_process(["bag", "play", str(bag), "--rate", "2.0",
