@@ -21,6 +21,7 @@ import rclpy
 import torch
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from dnav_ros.perception import PerceptionConfig
 from dnav_ros.policy import DNavNetwork, NetworkConfig, export_policy, resolve_model
@@ -29,6 +30,10 @@ REPO = Path(__file__).resolve().parents[1]
 # The model the closed-loop and replay tests fly. The shipped base model once it exists; until
 # then an untrained network of the default architecture (plumbing only: it will not reach goals).
 SHIPPED_MODEL = "builtin:dnav_base"
+# Deep receive queues for test sinks, sensor-like and reliable: a Python callback that stalls for
+# a moment on a loaded machine must not lose what a faster-than-real-time sender sent meanwhile.
+DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -12,9 +12,9 @@ import yaml
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import Odometry
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
-from ros_helpers import RosHarness, dnav_process, own_domain
+from ros_helpers import DEEP_RELIABLE, DEEP_SENSOR, RosHarness, dnav_process, own_domain
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 
@@ -23,8 +23,6 @@ from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
 N = 30
-DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
-DEEP_RELIABLE = QoSProfile(depth=1000)
 DOMAIN = own_domain(2)
 
 
@@ -97,7 +95,7 @@ def test_record_info_play_round_trip(tmp_path):
         for topic, msg_type in (("/cloud", PointCloud2), ("/odom", Odometry), ("/note", String)):
             # The recorded reliability, but deep: a sink that lags for a moment must not lose
             # what the player sent at twice the recorded rate (a loaded CI machine once lost
-            # ten odometry messages, 70 ms of playback, from a depth-10 queue).
+            # eleven odometry messages in a row from a depth-10 queue).
             qos = DEEP_SENSOR if topic == "/cloud" else DEEP_RELIABLE
             node.create_subscription(msg_type, topic,
                                      lambda m, t=topic: received[t].append(m), qos)

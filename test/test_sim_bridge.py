@@ -16,6 +16,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from ros_helpers import (  # noqa: F401 (one_torch_thread: autouse)
+    DEEP_RELIABLE,
+    DEEP_SENSOR,
     REPO,
     RosHarness,
     dnav_process,
@@ -45,8 +47,6 @@ HORIZON = 400
 MATCHED_TICKS = 25
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-DEEP_SENSOR = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
-DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 TIE_ORDER = {"/goal": 0, "/cloud": 1, "/odom": 2, "/cmd_vel": 3}
 RECORDED = {"/cloud": PointCloud2, "/odom": Odometry, "/goal": PoseStamped,
             "/cmd_vel": TwistStamped}
