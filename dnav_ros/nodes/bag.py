@@ -253,7 +253,7 @@ def record(
 
     isolate_dds()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)
     node = rclpy.create_node("dnav_bag_record", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -428,8 +428,12 @@ class BagPlayer:
 
 def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: float = 0.0,
          clock: bool = True, topics: Sequence[str] | None = None,
-         wait_subscribers: float = 0.0, remap: Mapping[str, str] | None = None
-         ) -> dict[str, Any]:
+         wait_subscribers: float = 0.0, remap: Mapping[str, str] | None = None,
+         subscribers: int = 1) -> dict[str, Any]:
+    """Publish ``bag`` (see :class:`BagPlayer`) to its end, or forever with ``loop``; returns
+    how many messages went out. With ``wait_subscribers`` s > 0 it first waits (at most that
+    long) until every played topic has ``subscribers`` subscribers, so a message the bag sends
+    once (a goal) reaches every consumer that is starting up."""
     import rclpy
     from rclpy.duration import Duration
 
@@ -437,13 +441,13 @@ def play(bag: str | Path, rate: float = 1.0, loop: bool = False, start_offset: f
 
     isolate_dds()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)  # argv is argparse's: a FROM:=TO is no ROS remap
     node = rclpy.create_node("dnav_bag_play", context=context)
     try:
         player = BagPlayer(node, bag, rate, loop, start_offset, clock, topics, remap)
         deadline = time.monotonic() + wait_subscribers
         while time.monotonic() < deadline and any(
-            p.get_subscription_count() == 0 for p in player.publishers.values()
+            p.get_subscription_count() < subscribers for p in player.publishers.values()
         ):
             time.sleep(0.01)  # discovery happens in the DDS threads; nothing to spin here
         player.restart()

@@ -71,7 +71,7 @@ def _run(command: list[str], scans, seconds, warmup, rate, layout) -> dict:
     """Start ``command`` (a node on ``cloud``/``odom``/``goal`` -> ``cmd_vel``) and time it."""
     child = subprocess.Popen(command, env=dict(os.environ))
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)
     try:
         return _measure(context, child, scans, seconds, warmup, rate, layout)
     finally:

@@ -43,7 +43,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     play.add_argument("--no-clock", action="store_true", help="do not publish /clock")
     play.add_argument("--topics", nargs="*", default=None, help="only these topics")
     play.add_argument("--wait-subscribers", type=float, default=0.0,
-                      help="s to wait for a subscriber on every topic before starting")
+                      help="s to wait for subscribers on every topic before starting")
+    play.add_argument("--subscribers", type=int, default=1, metavar="N",
+                      help="how many subscribers per topic --wait-subscribers waits for")
     play.add_argument("--remap", "-m", nargs="+", default=[], metavar="FROM:=TO",
                       help="publish recorded topic FROM as TO (like ros2 bag play), e.g. "
                       "/Odometry:=/odom /livox/lidar:=/cloud")
@@ -102,7 +104,8 @@ def _bag_play(args: argparse.Namespace) -> int:
         raise SystemExit(f"dnav bag play: {exc}") from None
     summary = play(args.bag, rate=args.rate, loop=args.loop, start_offset=args.start_offset,
                    clock=not args.no_clock, topics=args.topics,
-                   wait_subscribers=args.wait_subscribers, remap=remap)
+                   wait_subscribers=args.wait_subscribers, remap=remap,
+                   subscribers=args.subscribers)
     print(json.dumps(summary))
     return 0
 

@@ -64,7 +64,7 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
         "lock_step:=true", "episodes:=1", f"trajectory_out:={traj_file}",
         f"min_subscribers:={2 if bag else 1}"), env=env)
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)
     node = rclpy.create_node("demo_flight", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
