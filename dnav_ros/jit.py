@@ -23,8 +23,8 @@ JIT = {"cache": True, "nogil": True, "fastmath": {"nsz", "arcp", "contract", "af
 # Kernels that must round as numpy does, draw for draw (the episode layouts), or that need no
 # float reordering (the route search): no fastmath.
 EXACT = {"cache": True, "nogil": True}
-# Small per-ray / per-primitive helpers, inlined at numba's IR level rather than left to LLVM:
-# the same ray casts, 7 % faster (measured on the 256-env medium_dynamic scan).
+# Small per-ray / per-primitive helpers, inlined at numba's IR level rather than left to LLVM,
+# which left the ray casts measurably slower (docs/simulator.md).
 INLINE = {"inline": "always", **JIT}
 
 PARALLEL_MIN = 8  # below this many items a parallel launch costs more than it saves

@@ -26,7 +26,7 @@ def choose_path(monkeypatch):
     """``choose_path("numba" | "torch")`` sets the backend that ScanHistory, NavEnv, Vehicle
     and the navigator choose when built from then on in the test (``DNAV_BACKEND``, the one
     override): to compare the two implementations within one test."""
-    from dnav_ros.perception.backend import OVERRIDE
+    from dnav_ros.backend import OVERRIDE
 
     def choose(path: str) -> None:
         monkeypatch.setenv(OVERRIDE, path)
@@ -37,7 +37,7 @@ def choose_path(monkeypatch):
 @pytest.fixture(params=["numba", "torch"])
 def per_point_path(request, choose_path):
     """Run a test on both backends: the numba kernels (the CPU default) and the torch ops (the
-    reference and CUDA path). One semantics, one set of tests. The value is the backend, for
-    the functions that take it."""
+    reference and CUDA path). One semantics, one set of tests. The value is the backend's name,
+    for the tests that call a backend's functions themselves."""
     choose_path(request.param)
     return request.param

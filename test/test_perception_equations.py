@@ -8,13 +8,12 @@ import torch
 from dnav_ros.perception import (
     PerceptionConfig,
     ScanHistory,
-    advance_target,
     euler_to_matrix,
     kernels,
     observe,
-    quaternion_to_matrix,
     way_goal_state,
 )
+from dnav_ros.perception import backends as perception_backends
 from dnav_ros.perception.frames import yaw_matrix
 from dnav_ros.perception.projection import Projection, project
 from dnav_ros.perception.saliency import (
@@ -91,10 +90,10 @@ def test_quaternion_matches_euler(per_point_path):
         cr * cp * cy + sr * sp * sy,
     ]])
     expected = euler_to_matrix(roll, pitch, yaw)
-    assert torch.allclose(quaternion_to_matrix(q, backend=per_point_path), expected, atol=1e-6)
+    to_matrix = perception_backends.get(per_point_path).quaternion_to_matrix
+    assert torch.allclose(to_matrix(q), expected, atol=1e-6)
     # Normalised first: a denormalised message (x2) gives the same rotation.
-    assert torch.allclose(quaternion_to_matrix(2 * q[0], backend=per_point_path), expected[0],
-                          atol=1e-6)
+    assert torch.allclose(to_matrix(2 * q[0]), expected[0], atol=1e-6)
 
 
 def test_truncation_at_sensing_radius():
@@ -223,8 +222,8 @@ def test_eq8_way_goal_state():
 
 def test_active_target_switch_and_final_flag(per_point_path):
     def advance(position, active):
-        return advance_target(torch.tensor([position]), targets, n, torch.tensor([active]), 0.5,
-                              backend=per_point_path).item()
+        return perception_backends.get(per_point_path).advance_target(
+            torch.tensor([position]), targets, n, torch.tensor([active]), 0.5).item()
 
     targets = torch.tensor([[[1.0, 0, 1], [2.0, 0, 1], [5.0, 0, 1]]])
     n = torch.tensor([3])

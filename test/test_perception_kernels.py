@@ -19,8 +19,9 @@ from dnav_ros.perception import (
     ScanHistory,
     kernels,
     observe,
-    scan_depth,
 )
+from dnav_ros.perception.backends import numba as numba_backend
+from dnav_ros.perception.backends import torch as torch_backend
 from dnav_ros.perception.frames import reference_yaw, yaw_matrix
 from dnav_ros.perception.history import FAR
 from dnav_ros.perception.projection import Projection, project
@@ -208,10 +209,8 @@ def test_scan_depth_matches_a_one_frame_history():
     history.push(body, valid, rotation, scan_position)
     expected = observe(one, history, position, torch.zeros(3, 3), torch.zeros(3, 3), target,
                        torch.ones(3, dtype=torch.bool)).depth[:, 0]
-    fast = scan_depth(CFG, body, valid, rotation, scan_position, position, target,
-                      backend="numba")
-    ref = scan_depth(CFG, body, valid, rotation, scan_position, position, target,
-                     backend="torch")
+    fast = numba_backend.scan_depth(CFG, body, valid, rotation, scan_position, position, target)
+    ref = torch_backend.scan_depth(CFG, body, valid, rotation, scan_position, position, target)
     assert (expected < CFG.sensing_radius).sum() > 40 * 3  # the scenes are in range
     assert torch.equal(fast, expected)
     # torch's float32 atan2/asin may put a point within ~1e-6 rad of a cell edge across it.
@@ -221,15 +220,13 @@ def test_scan_depth_matches_a_one_frame_history():
 def test_action_to_velocity_matches_torch():
     """Sec. III.F's scaling on both paths: per-axis clamp, the norm clamp to v_max, the
     rotation by psi_0, and NaN kept (the navigator holds on a non-finite command)."""
-    from dnav_ros.perception import action_to_velocity
-
     gen = torch.Generator().manual_seed(5)
     action = torch.randn(500, 3, generator=gen) * 1.5  # many beyond [-1, 1]
     action[7, 1] = float("nan")
     psi0 = (torch.rand(500, generator=gen) * 2 - 1) * math.pi
     out = {}
-    for path in ("numba", "torch"):
-        out[path] = action_to_velocity(action, psi0, 3.0, backend=path)
+    for path, backend in (("numba", numba_backend), ("torch", torch_backend)):
+        out[path] = backend.action_to_velocity(action, psi0, 3.0)
     torch.testing.assert_close(out["numba"], out["torch"], atol=1e-5, rtol=1e-5, equal_nan=True)
     assert out["numba"][7].isnan().all() and torch.isfinite(out["numba"][8:]).all()
     speed = out["torch"].norm(dim=-1)
@@ -237,7 +234,7 @@ def test_action_to_velocity_matches_torch():
 
 
 def test_the_backend_is_chosen_once_by_device_with_one_override(monkeypatch):
-    from dnav_ros.perception.backend import OVERRIDE, choose
+    from dnav_ros.backend import OVERRIDE, choose
 
     monkeypatch.delenv(OVERRIDE, raising=False)
     assert choose("cpu") == "numba" and choose("cuda:0") == "torch"

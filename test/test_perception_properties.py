@@ -13,7 +13,6 @@ from dnav_ros.perception import (
     ScanHistory,
     euler_to_matrix,
     observe,
-    scan_depth,
 )
 
 pytestmark = pytest.mark.usefixtures("per_point_path")
@@ -210,7 +209,7 @@ def test_scan_depth_is_observes_newest_grid():
     target = torch.tensor([[8.0, 3.0, 1.5], [-4.0, 6.0, 2.0], [1.0, -9.0, 0.5]])
     obs = observe(CFG, history, pos, torch.zeros(envs, 3), torch.zeros(envs, 3), target,
                   torch.ones(envs, dtype=torch.bool))
-    depth = scan_depth(CFG, pts, None, rot, scan_pos, pos, target, backend=history.backend)
+    depth = history.ops.scan_depth(CFG, pts, None, rot, scan_pos, pos, target)
     assert (depth < CFG.sensing_radius).sum() > 20 * envs  # the scenes are in range
     assert torch.equal(depth, obs.depth[:, 0])
 

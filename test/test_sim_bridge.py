@@ -35,8 +35,9 @@ from dnav_ros.config import to_dict
 from dnav_ros.nodes.bag import BagPlayer, BagWriter, info, read_messages
 from dnav_ros.nodes.msgs import stamp_seconds
 from dnav_ros.nodes.navigator import NavigatorNode
-from dnav_ros.nodes.sim_bridge import SimBridgeConfig, SimBridgeNode, velocity_to_action
-from dnav_ros.perception import action_to_velocity
+from dnav_ros.nodes.sim_bridge import SimBridgeConfig, SimBridgeNode
+from dnav_ros.perception import backends as perception_backends
+from dnav_ros.perception import velocity_to_action
 
 SCENARIO, SEED = "empty", 0  # no roof: the presets have none, and the model expects none
 DOMAIN = own_domain(1)
@@ -251,7 +252,8 @@ def test_velocity_round_trips_through_the_action():
     psi0 = torch.tensor([0.3, -2.0])
     v = torch.tensor([[1.0, -2.0, 0.5], [0.0, 0.3, -0.2]])
     for backend in ("numba", "torch"):
-        back = action_to_velocity(velocity_to_action(v, psi0, 3.0), psi0, 3.0, backend=backend)
+        back = perception_backends.get(backend).action_to_velocity(
+            velocity_to_action(v, psi0, 3.0), psi0, 3.0)
         torch.testing.assert_close(back, v)
 
 

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from dnav_ros.perception.config import PerceptionConfig
+from dnav_ros.sim import backends as sim_backends
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import RewardConfig, SimConfig, WorldConfig, load_scenario
 from dnav_ros.sim.env import NavEnv, StepResult, toward_target
@@ -205,12 +206,12 @@ def test_same_seed_identical_episodes_and_snapshot_restore_replays() -> None:
 
 def test_reward_terms_on_hand_made_states(per_point_path) -> None:
     """Eqs. 9-12 on states worked by hand, on both backends (the torch terms, the kernels)."""
-    backend = per_point_path
+    backend = sim_backends.get(per_point_path)
     cfg = RewardConfig()
     pos = torch.tensor([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     target = torch.tensor([[10.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
     vel = torch.tensor([[2.0, 1.0, 0.0], [2.0, 1.0, 0.0]])
-    r_v = rewards.progress(cfg, vel, pos, target, backend=backend)
+    r_v = backend.progress(cfg, vel, pos, target)
     torch.testing.assert_close(r_v, torch.tensor([2.0, 0.02]))  # eq. 9: x0.01 within 3 m
 
     r_s = 5.0
@@ -225,7 +226,7 @@ def test_reward_terms_on_hand_made_states(per_point_path) -> None:
     expected_zero = -3.0 * (math.exp(0.5) - 1.0) / (math.exp(0.2) - 1.0)
     torch.testing.assert_close(r_c, torch.tensor([-3.0, 0.0, expected_zero]))  # eq. 11
     both = torch.cat((grid, open_space, walls))
-    r_s_all, r_c_all = rewards.depth_terms(cfg, both, r_s, backend=backend)
+    r_s_all, r_c_all = backend.depth_terms(cfg, both, r_s)
     torch.testing.assert_close(r_s_all, torch.cat([rewards.safety(g[None], r_s) for g in both]))
     torch.testing.assert_close(r_c_all, torch.tensor([-3.0, 0.0, expected_zero, 0.0, 0.0]))
 
@@ -235,7 +236,7 @@ def test_reward_terms_on_hand_made_states(per_point_path) -> None:
         torch.tensor([[0.0, 3, 4]]),
     )
     a_t, a_1 = torch.tensor([[0.0, 0, 2]]), torch.tensor([[0.0, 0, 0]])
-    r_m = rewards.smoothness(cfg, v_t, v_1, v_2, a_t, a_1, backend=backend)
+    r_m = backend.smoothness(cfg, v_t, v_1, v_2, a_t, a_1)
     assert r_m.item() == pytest.approx(-cfg.lambda_v * (1 + 5) - cfg.lambda_a * 2)  # eq. 12
 
     terms = {k: torch.tensor([float(i)]) for i, k in enumerate(rewards.TERMS)}
@@ -254,10 +255,11 @@ def test_reward_kernels_match_torch() -> None:
     depth[::4] = depth[::4].clamp_min(0.6)  # no cell within the 0.5 m buffer
     out = {}
     for path in ("numba", "torch"):
+        backend = sim_backends.get(path)
         out[path] = (
-            rewards.progress(cfg, vel, pos, target, backend=path),
-            rewards.smoothness(cfg, *commands, accel, accel_1, backend=path),
-            *rewards.depth_terms(cfg, depth, 5.0, backend=path),
+            backend.progress(cfg, vel, pos, target),
+            backend.smoothness(cfg, *commands, accel, accel_1),
+            *backend.depth_terms(cfg, depth, 5.0),
         )
     for k, t in zip(out["numba"], out["torch"], strict=True):
         torch.testing.assert_close(k, t, atol=1e-5, rtol=1e-5)

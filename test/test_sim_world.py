@@ -138,7 +138,7 @@ def test_generation_is_seeded_per_env_and_episode() -> None:
 
 
 # sha256 (first 16 hex) of two episodes of 4 envs, seed 7, of each preset, as laid out by the
-# plain numpy generator that sim/layout.py replaced (5eff803): the compiled layouts are those.
+# plain numpy generator that the compiled sim/layout.py replaced: its layouts are those.
 LAYOUT_DIGESTS = {
     "dense_static": "f698cc767fc63ba3",
     "simple_dynamic": "bf889e1c56121a3d",

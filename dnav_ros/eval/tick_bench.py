@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from dnav_ros.eval.scan_sequence import Scan, scan_sequence
-from dnav_ros.perception import PerceptionConfig, ScanHistory, action_to_velocity, observe
+from dnav_ros.perception import PerceptionConfig, ScanHistory, observe
 from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
 
 
@@ -76,8 +76,8 @@ def run_ticks(
             times.action_ms.append((t2 - t1) * 1e3)
             times.total_ms.append((t2 - t0) * 1e3)
             if on_tick is not None:
-                on_tick(i, scan, action_to_velocity(action, obs.psi0, cfg.max_speed,
-                                                    backend=history.backend)[0])
+                on_tick(i, scan, history.ops.action_to_velocity(action, obs.psi0,
+                                                                cfg.max_speed)[0])
     return times
 
 

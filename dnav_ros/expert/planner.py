@@ -18,7 +18,7 @@ from torch import Tensor
 
 from dnav_ros.expert import kernels, route
 from dnav_ros.expert.config import ExpertConfig
-from dnav_ros.perception import rotate_z
+from dnav_ros.perception import velocity_to_action
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.env import NavEnv
 
@@ -135,7 +135,7 @@ class Expert:
         """The plan as the policy's normalised action [B,3] (goal-aligned frame of the env's
         latest observation, as :func:`~dnav_ros.perception.action_to_velocity` reads it)."""
         command = torch.as_tensor(self.plan(env), dtype=torch.float32, device=env.device)
-        return rotate_z(command, -env.psi0) / env.pcfg.max_speed
+        return velocity_to_action(command, env.psi0, env.pcfg.max_speed)
 
     def controller(self, env: NavEnv) -> Callable[[Observation], Tensor]:
         """An evaluation controller (observation -> action, as dnav_ros.eval takes them)

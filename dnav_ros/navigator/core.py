@@ -17,18 +17,16 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
+from dnav_ros import backend as backends
 from dnav_ros.navigator.config import NavigatorConfig
 from dnav_ros.perception import (
     MotionEstimator,
     Observation,
     ScanHistory,
-    action_to_velocity,
-    advance_target,
     euler_to_matrix,
     observe,
-    quaternion_to_matrix,
 )
-from dnav_ros.perception import backend as backends
+from dnav_ros.perception import backends as perception_backends
 from dnav_ros.policy import LoadedPolicy, ModelMismatchError
 
 
@@ -113,6 +111,7 @@ class NavigatorCore:
         self.pcfg = policy.perception
         self.frames = CloudFrame(cfg)
         self.backend = backends.choose("cpu")  # onboard perception runs on the CPU
+        self.ops = perception_backends.get(self.backend)
         self.history = ScanHistory(self.pcfg, backend=self.backend)
         # The model's own time constants: it was trained on this estimate (perception/motion.py).
         self.motion = MotionEstimator(
@@ -180,8 +179,8 @@ class NavigatorCore:
             # positions are: the history starts again from the next scan, as a new episode's
             # does in the simulator (a sim_bridge puts such a gap between episodes).
             self.history = ScanHistory(self.pcfg, backend=self.backend)
-        rotation = quaternion_to_matrix(torch.as_tensor(quaternion_xyzw, dtype=torch.float32),
-                                        backend=self.backend)
+        rotation = self.ops.quaternion_to_matrix(
+            torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
         if twist is not None and twist_in_body:
             twist = rotation.double().numpy() @ twist
@@ -337,8 +336,7 @@ class NavigatorCore:
             t1 = time.perf_counter()
             action = self.policy.act(obs)
             t2 = time.perf_counter()
-            velocity = action_to_velocity(action, obs.psi0, self.pcfg.max_speed,
-                                          backend=self.backend)[0]
+            velocity = self.ops.action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
         velocity = velocity.double().numpy()
         speed = float(np.linalg.norm(velocity))
         if speed > self.speed_limit:
@@ -358,13 +356,12 @@ class NavigatorCore:
         """The way-goal switch of training (advance_target), then the goal-reached latch."""
         targets = self.targets
         self.active = int(
-            advance_target(
+            self.ops.advance_target(
                 position,
                 torch.as_tensor(targets, dtype=torch.float32)[None],
                 torch.tensor([len(targets)]),
                 torch.tensor([self.active]),
                 self.pcfg.waypoint_threshold,
-                backend=self.backend,
             )[0]
         )
         final = self.active == len(targets) - 1

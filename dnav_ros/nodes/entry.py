@@ -102,8 +102,8 @@ def exit_process(status: int) -> NoReturn:
 
     By now run_node has destroyed the node and shut rclpy down: DDS participants closed,
     shared-memory segments released, the MAVLink link stopped. What the interpreter would still
-    do is tear down torch, numba and rclpy module by module, 0.9 s for torch alone and 1.7-2.4 s
-    for a navigator on a loaded 2-core machine (measured), against 0.1 s without. A supervisor
+    do is tear down torch, numba and rclpy module by module, which takes seconds on a loaded
+    machine (docs/performance.md), where exiting without it takes a tenth of one. A supervisor
     (``ros2 launch``) sends SIGKILL to a node that takes too long to exit after SIGTERM. Only
     the stdio and logging buffers are left to flush: Python's, and the C library's that rcutils
     writes the console log through (``os._exit`` skips ``exit()``'s flush).

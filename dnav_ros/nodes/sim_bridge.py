@@ -37,6 +37,7 @@ from dnav_ros.nodes.entry import node_main, spin
 from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
+from dnav_ros.perception import velocity_to_action
 
 RESEND_AFTER = 1.0  # s (wall) of lock-step silence before the tick's odometry is sent again
 # s of simulated time inserted between episodes: longer than any navigator's stale_timeout, so
@@ -84,15 +85,6 @@ class SimBridgeConfig:
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"SimBridgeConfig: invalid {bad} in {self}")
-
-
-def velocity_to_action(velocity: torch.Tensor, psi0: torch.Tensor, max_speed: float
-                       ) -> torch.Tensor:
-    """World ENU velocity [B,3] -> the normalised goal-aligned action NavEnv.step takes: the
-    inverse of perception.action_to_velocity for any command within v_max."""
-    from dnav_ros.perception import rotate_z
-
-    return rotate_z(velocity, -psi0) / max_speed
 
 
 class SimBridgeNode(Node):

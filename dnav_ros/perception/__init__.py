@@ -1,5 +1,6 @@
-"""Dual-resolution spatio-temporal perception (Sec. III.C-E): torch, and numba kernels for
-the same steps on CPU (same semantics, tested against each other); no ROS.
+"""Dual-resolution spatio-temporal perception (Sec. III.C-E); no ROS. The equations in torch,
+and two backends for the per-tick work (:mod:`dnav_ros.perception.backends`): numba kernels on
+the CPU, the torch ops elsewhere (same semantics, tested against each other).
 
 One implementation, batched over environments: training runs it on B simulated envs, the
 navigator on a batch of one.
@@ -13,7 +14,7 @@ from dnav_ros.perception.observation import (
     Observation,
     action_to_velocity,
     observe,
-    scan_depth,
+    velocity_to_action,
 )
 from dnav_ros.perception.waygoal import advance_target, way_goal_state
 
@@ -28,6 +29,6 @@ __all__ = [
     "observe",
     "quaternion_to_matrix",
     "rotate_z",
-    "scan_depth",
+    "velocity_to_action",
     "way_goal_state",
 ]

@@ -8,17 +8,12 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import kernels
 
-
-def quaternion_to_matrix(q_xyzw: Tensor, *, backend: str) -> Tensor:
+def quaternion_to_matrix(q_xyzw: Tensor) -> Tensor:
     """Body->world rotation matrices [B,3,3] from unit quaternions [B,4] in ROS (x, y, z, w) order.
 
     The quaternion is normalised first, so a slightly denormalised odometry message is harmless.
-    ``backend``: the numba kernel (one call) or torch.
     """
-    if backend == "numba":
-        return kernels.quaternion_to_matrix(q_xyzw)
     q = q_xyzw / q_xyzw.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     x, y, z, w = q.unbind(-1)
     return torch.stack(

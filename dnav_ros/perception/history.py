@@ -21,8 +21,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import backend as backends
-from dnav_ros.perception import kernels
+from dnav_ros import backend as backends
+from dnav_ros.perception import backends as implementations
 from dnav_ros.perception.config import PerceptionConfig
 
 FAR = 1.0e6  # metres: sentinel coordinate of a dropped or padding point
@@ -34,7 +34,7 @@ class ScanHistory:
     ``points`` [B, T, 3, N], ``positions`` [B, T, 3]; ``head`` [B] is the slot of the newest
     scan. With ``max_points=None`` the point capacity follows the scans (the onboard case:
     clouds of varying size, a batch of one, compacted to the points that can matter).
-    ``backend`` (:mod:`~dnav_ros.perception.backend`; default by device) runs the per-point
+    ``backend`` (:mod:`dnav_ros.backend`; default by device) runs the per-point
     work of ``push`` and of :func:`~dnav_ros.perception.observation.observe` on this history.
     """
 
@@ -50,6 +50,7 @@ class ScanHistory:
         self.batch_size = batch_size
         self.device = torch.device(device)
         self.backend = backends.choose(self.device, backend)
+        self.ops = implementations.get(self.backend)  # what push and observe call
         self.compact = max_points is None
         t = cfg.history
         self.points = torch.full((batch_size, t, 3, max_points or 0), FAR, device=self.device)
@@ -57,7 +58,6 @@ class ScanHistory:
         self.positions = torch.zeros(batch_size, t, 3, device=self.device)
         self.head = torch.zeros(batch_size, dtype=torch.long, device=self.device)
         self.filled = torch.zeros(batch_size, dtype=torch.bool, device=self.device)
-        self._keep_radius = cfg.keep_radius
         self._frames = torch.arange(t, device=self.device)
 
     @property
@@ -97,8 +97,9 @@ class ScanHistory:
         last episode's frames). NaN/inf points are dropped here, so nothing downstream sees them.
         """
         if self.compact and self.batch_size == 1:
-            self._push_one(self._kept_one(points_body, valid, rotation), position[0], scanned,
-                           reset)
+            kept = self.ops.level_one(points_body[0], None if valid is None else valid[0],
+                                      rotation[0], self.cfg.keep_radius)
+            self._push_one(kept, position[0], scanned, reset)
             return
         take = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         if scanned is not None:
@@ -115,52 +116,13 @@ class ScanHistory:
             self._fit(max(n, int(kept.max())))
         elif n > self.capacity:
             raise ValueError(f"scans of {n} points, but the history holds {self.capacity}")
+        self.ops.store(self, points_body, valid, rotation, take, fill)
         env = take.nonzero().squeeze(1)
         slot = self.head[env]
-        if self.backend == "numba":  # levelled into the ring slots (every slot of a fresh env)
-            kernels.store(points_body, valid, rotation, self._keep_radius, FAR,
-                          torch.where(take, self.head, -1), fill, self.points, self.counts)
-        else:
-            levelled, count = self._levelled(points_body, valid, rotation)
-            # The newest scan into the head slot of every env that took one, ...
-            self.points[env, slot, :, :n] = levelled[env]
-            self.points[env, slot, :, n:] = FAR
-            self.counts[env, slot] = count[env]
-            # ... and into every slot of the envs starting afresh.
-            if bool(fill.any()):
-                self.points[fill, :, :, :n] = levelled[fill][:, None]
-                self.points[fill, :, :, n:] = FAR
-                self.counts[fill] = count[fill][:, None]
         self.positions[env, slot] = position[env]
         if bool(fill.any()):
             self.positions[fill] = position[fill][:, None]
         self.filled |= take
-
-    def _levelled(
-        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """The torch levelling: [B,3,N] with each scan's kept points first, and their counts."""
-        levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
-        levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
-        keep = levelled.square().sum(1) <= self._keep_radius**2  # [B,N]
-        if valid is not None:
-            keep &= valid
-        # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
-        first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices
-        levelled = levelled.gather(2, first[:, None, :].expand(-1, 3, -1))
-        count = keep.sum(1)
-        padding = torch.arange(levelled.shape[2], device=self.device) >= count[:, None]
-        return levelled.masked_fill_(padding[:, None, :], FAR), count
-
-    def _kept_one(
-        self, points_body: Tensor, valid: Tensor | None, rotation: Tensor
-    ) -> Tensor:
-        """The kept levelled points [3,n] of a batch of one."""
-        if self.backend == "numba":
-            return kernels.level_one(points_body[0], None if valid is None else valid[0],
-                                     rotation[0], self._keep_radius, FAR)
-        levelled, count = self._levelled(points_body, valid, rotation)
-        return levelled[0, :, : int(count[0])]
 
     def _push_one(
         self, points: Tensor, position: Tensor, scanned: Tensor | None, reset: Tensor | None
@@ -201,3 +163,21 @@ class ScanHistory:
         )
         points[..., :shared] = self.points[..., :shared]
         self.points = points
+
+
+def level(points_body: Tensor, valid: Tensor | None, rotation: Tensor, keep_radius: float
+          ) -> tuple[Tensor, Tensor]:
+    """Eq. 2 without the final yaw, in torch: the scans [B,N,3] in the body frame rotated to
+    levelled world axes, [B,3,N] with each scan's kept points (finite, ``valid``, within
+    ``keep_radius``) first in their order and :data:`FAR` after, and their counts [B]."""
+    levelled = torch.bmm(rotation, points_body.transpose(1, 2))  # [B,3,N]
+    levelled = torch.nan_to_num_(levelled, nan=FAR, posinf=FAR, neginf=FAR)
+    keep = levelled.square().sum(1) <= keep_radius**2  # [B,N]
+    if valid is not None:
+        keep &= valid
+    # Kept points first, in order (a stable sort of the drop flags), the sentinel after.
+    first = torch.sort((~keep).to(torch.uint8), dim=1, stable=True).indices
+    levelled = levelled.gather(2, first[:, None, :].expand(-1, 3, -1))
+    count = keep.sum(1)
+    padding = torch.arange(levelled.shape[2], device=levelled.device) >= count[:, None]
+    return levelled.masked_fill_(padding[:, None, :], FAR), count

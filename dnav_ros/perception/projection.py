@@ -67,7 +67,7 @@ def project(
     u = floor((phi_h - psi_0 + pi) / d_phi) mod W, so column W/2 looks along psi_0 (at the goal),
     v = floor((theta_v - theta_min) / d_theta). Cell depth = min d of its points, r_s if empty.
 
-    The torch backend (:mod:`~dnav_ros.perception.backend`); ``kernels.grid`` is the numba one,
+    Torch (:mod:`~dnav_ros.perception.backends`); ``kernels.grid`` is the numba one,
     which also takes ``counts`` [B,T], the stored points of each scan, to skip the padding that
     the range test drops here.
     """

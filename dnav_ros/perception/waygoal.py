@@ -5,8 +5,6 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import kernels
-
 
 def way_goal_state(
     position: Tensor,
@@ -36,18 +34,14 @@ def way_goal_state(
 
 
 def advance_target(
-    position: Tensor, targets: Tensor, n_targets: Tensor, active: Tensor, threshold: float, *,
-    backend: str,
+    position: Tensor, targets: Tensor, n_targets: Tensor, active: Tensor, threshold: float
 ) -> Tensor:
     """Switch to the next target when the active one is within ``threshold`` (Sec. III.E).
 
     targets [B,M,3] (waypoints then the final goal, padded), n_targets [B], active [B] index.
     The final goal is never left: reaching it is success, judged by the caller. One switch per
     call, so a run of waypoints closer than the threshold is consumed one tick at a time.
-    ``backend``: the numba kernel (one call) or torch.
     """
-    if backend == "numba":
-        return kernels.advance_target(position, targets, n_targets, active, threshold)
     current = targets.gather(1, active[:, None, None].expand(-1, 1, 3))[:, 0]
     near = (current - position).norm(dim=-1) < threshold
     return torch.where(near & (active < n_targets - 1), active + 1, active)

@@ -20,19 +20,18 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dnav_ros import backend as backends
 from dnav_ros.perception import (
     MotionEstimator,
     Observation,
     PerceptionConfig,
     ScanHistory,
-    action_to_velocity,
-    advance_target,
     observe,
     rotate_z,
-    scan_depth,
 )
-from dnav_ros.perception import backend as backends
+from dnav_ros.perception import backends as perception_backends
 from dnav_ros.perception.frames import reference_yaw
+from dnav_ros.sim import backends as sim_backends
 from dnav_ros.sim import rewards
 from dnav_ros.sim.config import SimConfig
 from dnav_ros.sim.lidar import Lidar
@@ -100,14 +99,16 @@ class NavEnv:
         scan stagger follow the global index, the batch's other random streams are its own
         (:func:`~dnav_ros.sim.world.batch_seed`).
 
-        ``backend`` (:mod:`~dnav_ros.perception.backend`; default by device) runs the vehicle,
-        the rewards and the perception of every step."""
+        ``backend`` (:mod:`dnav_ros.backend`; default by device) runs the vehicle, the rewards
+        and the perception of every step."""
         self.cfg = cfg
         self.pcfg = perception or cfg.perception()
         cfg.check_perception(self.pcfg)
         self.batch_size = b = batch_size
         self.device = torch.device(device) if device is not None else default_device()
         self.backend = backends.choose(self.device, backend)
+        self.perception_ops = perception_backends.get(self.backend)
+        self.sim_ops = sim_backends.get(self.backend)
         self.seed = seed
         self.scan_every = cfg.scan_every
         self.world = World(cfg.world, b, seed, env_offset)
@@ -237,9 +238,9 @@ class NavEnv:
         previous = self._apply_action(action, target)
         dones = self._get_dones(previous)
         terms = self._get_rewards(dones, target)
-        self.active = advance_target(
+        self.active = self.perception_ops.advance_target(
             self.vehicle.odom_position, self.targets, self.n_targets, self.active,
-            self.pcfg.waypoint_threshold, backend=self.backend,
+            self.pcfg.waypoint_threshold,
         )
         scanned = (self.steps + self.phase) % self.scan_every == 0
         self._cast(scanned)
@@ -256,8 +257,8 @@ class NavEnv:
         if terminal_depth is not None:  # a finished episode's D_t is its last scan's
             depth = depth.clone()
             depth[done_t] = terminal_depth
-        terms["safety"], terms["clearance"] = rewards.depth_terms(
-            self.cfg.reward, depth, self.pcfg.sensing_radius, backend=self.backend)
+        terms["safety"], terms["clearance"] = self.sim_ops.depth_terms(
+            self.cfg.reward, depth, self.pcfg.sensing_radius)
         reward = sum(terms.values())
         if episodes:
             episodes["return"] = finished_return[done_t] + reward[done_t]
@@ -277,8 +278,8 @@ class NavEnv:
         step toward it facing ``target`` (the active one), the obstacles' motion. Returns the
         positions before the tick (the ring crossings are judged on the segment flown)."""
         v = self.vehicle
-        command = action_to_velocity(action.to(self.device), self.psi0, self.pcfg.max_speed,
-                                     backend=self.backend)
+        command = self.perception_ops.action_to_velocity(action.to(self.device), self.psi0,
+                                                         self.pcfg.max_speed)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
         v.step(command, reference_yaw(v.odom_position, target), self.cfg.dt)
@@ -312,16 +313,14 @@ class NavEnv:
                  if rc.crossing else 0.0)
         terms = {
             "constant": torch.ones(self.batch_size, device=self.device),
-            "progress": rewards.progress(rc, v.velocity, v.position, target,
-                                         backend=self.backend),
-            "smoothness": rewards.smoothness(
+            "progress": self.sim_ops.progress(rc, v.velocity, v.position, target),
+            "smoothness": self.sim_ops.smoothness(
                 rc,
                 self.commands[0],
                 self.commands[1],
                 self.commands[2],
                 v.acceleration,
                 self.prev_accel,
-                backend=self.backend,
             ),
             "out_of_bounds": self._t(dones.out * rc.out_of_bounds),
             "goal": self._t(goal_ok * rc.goal),
@@ -386,7 +385,7 @@ class NavEnv:
         current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)
         index = self._t(ids, torch.long)
-        return scan_depth(
+        return self.perception_ops.scan_depth(
             self.pcfg,
             self._t(self.lidar.points[ids]),
             self._t(self.lidar.valid[ids], torch.bool),
@@ -394,7 +393,6 @@ class NavEnv:
             self.scan_position[index],
             self.vehicle.odom_position[index],
             self.target[index],
-            backend=self.backend,
         )
 
     def _episode_metrics(self, dones: Dones) -> dict[str, Tensor]:

@@ -5,8 +5,8 @@ static boxes and cylinders, linear movers, rotating bars, thin wires and balls, 
 clear of start, goal and rings by rejection sampling. numba runs numpy's own Generator
 (bit generator and distributions), so the draws are numpy's; the arithmetic is numpy's too
 (no fastmath). The layouts are those of the plain numpy code this replaced, bit for bit
-(``test_layouts_are_pinned`` holds every preset to that code's digests); as ~150 small numpy
-calls a layout took 0.74-1.0 ms, here 0.12-0.25 ms (docs/simulator.md).
+(``test_layouts_are_pinned`` holds every preset to that code's digests), in one compiled call
+instead of ~150 small numpy calls, which dominated an episode reset (docs/simulator.md).
 
 Rows are written in the layouts of :mod:`dnav_ros.sim.kernels.geometry`, in the row order
 documented in :mod:`dnav_ros.sim.world`.

@@ -50,7 +50,8 @@ def scan_pattern(cfg: LidarConfig, frame: int) -> np.ndarray:
 def ray_order(dirs: np.ndarray, n_sectors: int) -> np.ndarray:
     """Ray indices by body azimuth sector, then elevation: the kernel casts them in this
     order, so that (the attitude being near level) consecutive rays walk the same candidate
-    list with similar outcomes -- 14-18 % faster than the pattern's own scattered order."""
+    list with similar outcomes, which the pattern's own scattered order does not
+    (docs/simulator.md has the comparison)."""
     sector = np.floor((np.arctan2(dirs[:, 1], dirs[:, 0]) + np.pi) * (n_sectors / (2 * np.pi)))
     # One stable sort on sector * 4 + z (|z| <= 1): lexsort's order, in 2/3 of its time.
     return np.argsort(sector * 4.0 + dirs[:, 2], kind="stable")

@@ -1,29 +1,19 @@
 """Reward terms of eqs. 9-14, each returned separately so training can log them.
 
 All inputs are batched tensors [B, ...] in world ENU; ``depth`` is the current spherical depth
-grid D_t [B,H,W] in metres from perception (empty cells = r_s). The torch code is the reference
-and the CUDA path; the numba backend (:mod:`~dnav_ros.perception.backend`, the env's choice)
-runs the one-loop kernels of :mod:`dnav_ros.sim.kernels.rewards` instead (a tick's ~40 small tensor
-ops cost about 1 ms on a CPU), equal to float32 rounding.
+grid D_t [B,H,W] in metres from perception (empty cells = r_s). This torch code is the
+reference and the CUDA path; the terms a step computes are also in the numba backend
+(:mod:`dnav_ros.sim.backends`), which the env calls.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from dnav_ros.sim.config import RewardConfig
-from dnav_ros.sim.kernels import rewards as kernels
-
-
-def _np(t: Tensor) -> np.ndarray:
-    """What a reward kernel reads: float32, outside autograd (the rewards are never
-    differentiated)."""
-    return t.detach().float().numpy()
-
 
 TERMS = (
     "constant",
@@ -37,17 +27,12 @@ TERMS = (
 )
 
 
-def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tensor, *,
-             backend: str) -> Tensor:
+def progress(cfg: RewardConfig, velocity: Tensor, position: Tensor, target: Tensor) -> Tensor:
     """Eq. 9: R_v = v' . e_hat, scaled by 0.01 within 3 m of the (active) target.
 
     The dot product is rotation-invariant, so it is taken in the world frame; v' . e_hat equals
     the goal-aligned one of eq. 8.
     """
-    if backend == "numba":
-        return torch.from_numpy(kernels.progress(
-            _np(velocity), _np(position), _np(target), cfg.near_goal_radius,
-            cfg.near_goal_scale))
     delta = target - position
     dist = delta.norm(dim=-1)
     e_hat = delta / dist.clamp_min(1e-6)[:, None]
@@ -75,14 +60,10 @@ def clearance(cfg: RewardConfig, depth: Tensor) -> Tensor:
     return torch.where(nearest <= buffer, penalty, torch.zeros_like(penalty))
 
 
-def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float, *, backend: str
+def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float
                 ) -> tuple[Tensor, Tensor]:
     """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (the numba
     backend in one pass over the grids)."""
-    if backend == "numba":
-        safety_, clearance_ = kernels.depth_terms(_np(depth), sensing_radius,
-                                                  cfg.safety_buffer, cfg.collision_scale)
-        return torch.from_numpy(safety_), torch.from_numpy(clearance_)
     return safety(depth, sensing_radius), clearance(cfg, depth)
 
 
@@ -93,18 +74,12 @@ def smoothness(
     command_2: Tensor,
     accel: Tensor,
     accel_1: Tensor,
-    *,
-    backend: str,
 ) -> Tensor:
     """Eq. 12: -lambda_v (|v_t - v_{t-1}| + |v_{t-1} - v_{t-2}|) - lambda_a |a_t - a_{t-1}|.
 
     v is the velocity command (the control input the penalty is meant to smooth), a the
     vehicle's acceleration.
     """
-    if backend == "numba":
-        return torch.from_numpy(kernels.smoothness(
-            _np(command), _np(command_1), _np(command_2), _np(accel), _np(accel_1),
-            cfg.lambda_v, cfg.lambda_a))
     dv = (command - command_1).norm(dim=-1) + (command_1 - command_2).norm(dim=-1)
     return -cfg.lambda_v * dv - cfg.lambda_a * (accel - accel_1).norm(dim=-1)
 

@@ -13,10 +13,10 @@ import math
 import torch
 from torch import Tensor
 
-from dnav_ros.perception import backend as backends
+from dnav_ros import backend as backends
 from dnav_ros.perception import euler_to_matrix
+from dnav_ros.sim import backends as implementations
 from dnav_ros.sim.config import VehicleConfig
-from dnav_ros.sim.kernels import vehicle as kernel
 
 GRAVITY = 9.81
 
@@ -42,6 +42,24 @@ def attitude(acceleration: Tensor, yaw: Tensor) -> Tensor:
     return euler_to_matrix(roll, pitch, yaw)
 
 
+def kinematics(cfg: VehicleConfig, tau: Tensor, position: Tensor, velocity: Tensor,
+               yaw: Tensor, command: Tensor, yaw_target: Tensor, dt: float
+               ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """One step of dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler, the
+    command's norm clamped to v_max first and the heading turned toward ``yaw_target`` at
+    most max_yaw_rate. The new (position, velocity, acceleration, yaw, rotation)."""
+    speed = command.norm(dim=-1, keepdim=True)
+    command = command * (cfg.max_speed / speed.clamp_min(cfg.max_speed))
+    accel = (command - velocity) / tau[:, None]
+    norm = accel.norm(dim=-1, keepdim=True)
+    accel = accel * (cfg.max_accel / norm.clamp_min(cfg.max_accel))
+    velocity = velocity + accel * dt
+    position = position + velocity * dt
+    turn = wrap_angle(yaw_target - yaw).clamp(-cfg.max_yaw_rate * dt, cfg.max_yaw_rate * dt)
+    yaw = wrap_angle(yaw + turn)
+    return position, velocity, accel, yaw, attitude(accel, yaw)
+
+
 class Vehicle:
     """True kinematic state of B UAVs (world ENU, z up) and their odometry."""
 
@@ -50,7 +68,7 @@ class Vehicle:
         backend: str | None = None,
     ) -> None:
         self.cfg = cfg
-        self.backend = backends.choose(device, backend)  # the step's implementation
+        self.ops = implementations.get(backends.choose(device, backend))  # runs the step
         self.gen = generator
         b = batch_size
         self.position = torch.zeros(b, 3, device=device)
@@ -74,35 +92,10 @@ class Vehicle:
         self.odom_position.index_copy_(0, ids, self._noisy(position))
 
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
-        """Advance dt: v' = clamp((v_cmd - v) / tau, |.| <= a_max), semi-implicit Euler."""
-        cfg = self.cfg
-        if self.backend == "numba":
-            # CPU: the kernel writes new tensors, as the torch path does, because callers keep
-            # the previous ones (the env's prev_accel is the last step's acceleration).
-            self.position, self.velocity = self.position.clone(), self.velocity.clone()
-            self.acceleration, self.yaw = torch.empty_like(self.velocity), self.yaw.clone()
-            self.rotation = torch.empty_like(self.rotation)
-            kernel.step(
-                command.float().numpy(), yaw_target.float().numpy(), dt, cfg.max_speed,
-                cfg.max_accel, cfg.max_yaw_rate, GRAVITY, self.tau.numpy(),
-                self.position.numpy(), self.velocity.numpy(), self.acceleration.numpy(),
-                self.yaw.numpy(), self.rotation.numpy(),
-            )
-            self.odom_position = self._noisy(self.position)
-            return
-        speed = command.norm(dim=-1, keepdim=True)
-        command = command * (cfg.max_speed / speed.clamp_min(cfg.max_speed))
-        accel = (command - self.velocity) / self.tau[:, None]
-        norm = accel.norm(dim=-1, keepdim=True)
-        accel = accel * (cfg.max_accel / norm.clamp_min(cfg.max_accel))
-        self.acceleration = accel
-        self.velocity = self.velocity + accel * dt
-        self.position = self.position + self.velocity * dt
-        turn = wrap_angle(yaw_target - self.yaw).clamp(
-            -cfg.max_yaw_rate * dt, cfg.max_yaw_rate * dt
-        )
-        self.yaw = wrap_angle(self.yaw + turn)
-        self.rotation = attitude(accel, self.yaw)
+        """Advance dt (:func:`kinematics`) and take a new odometry reading."""
+        (self.position, self.velocity, self.acceleration, self.yaw, self.rotation
+         ) = self.ops.vehicle_step(self.cfg, self.tau, self.position, self.velocity, self.yaw,
+                                   command, yaw_target, dt)
         self.odom_position = self._noisy(self.position)
 
     def _noisy(self, position: Tensor) -> Tensor:

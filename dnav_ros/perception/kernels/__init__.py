@@ -1,10 +1,10 @@
-"""The perception's numba backend (:mod:`dnav_ros.perception.backend`), one module per torch
-module it mirrors: the per-point work -- levelling and storing a scan (eq. 2, ``history``),
-gridding the aligned history (eqs. 3-5, 7, ``projection``), centroid-nearest sampling (Sec.
-III.D, ``saliency``) -- and the small per-tick steps around it -- psi_0, the way-goal state and
-the active-target switch (eq. 8, Sec. III.E, ``waygoal``), the odometry's attitude
-(``frames``), saliency and Top-K (eqs. 6-7, ``saliency``), the goal-frame reordering of the
-samples, the terminal D_t and the action scaling (``observation``).
+"""The perception's numba kernels (behind :mod:`dnav_ros.perception.backends.numba`), one module
+per torch module it mirrors: the per-point work -- levelling and storing a scan (eq. 2,
+``history``), gridding the aligned history (eqs. 3-5, 7, ``projection``), centroid-nearest
+sampling (Sec. III.D, ``saliency``) -- and the small per-tick steps around it -- psi_0, the
+way-goal state and the active-target switch (eq. 8, Sec. III.E, ``waygoal``), the odometry's
+attitude (``frames``), saliency and Top-K (eqs. 6-7, ``saliency``), the goal-frame reordering of
+the samples, the terminal D_t and the action scaling (``observation``).
 
 Same semantics as the torch implementation (:mod:`~dnav_ros.perception.history`,
 ``projection``, ``saliency``, ``waygoal``, ``observation``), which stays the reference and the
