@@ -128,7 +128,7 @@ def test_ring_is_crossed_from_an_offset_approach() -> None:
     v.position[0] = torch.tensor(start, dtype=torch.float32)
     v.odom_position[0] = v.position[0]
     outcome = fly(env, Expert(), 20.0)
-    assert env.ring_stage[0, 0] == 2 or outcome.get("crossed")
+    assert env.world.ring_stage[0, 0] == 2 or outcome.get("crossed")
     assert outcome.get("collision") is not True
 
 

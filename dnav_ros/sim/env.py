@@ -131,7 +131,6 @@ class NavEnv:
         self.targets = torch.zeros(b, n_targets, 3, device=dev)
         self.n_targets = torch.full((b,), n_targets, dtype=torch.long, device=dev)
         self.active = torch.zeros(b, dtype=torch.long, device=dev)
-        self.ring_stage = np.zeros((b, n_rings), np.int64)  # 0, 1 (first checkpoint), 2 (crossed)
         self.steps = np.zeros(b, np.int64)
         # Scans are staggered over the envs so each tick casts about B / scan_every of them.
         self.phase = (env_offset + np.arange(b)) % self.scan_every
@@ -215,7 +214,6 @@ class NavEnv:
         yaw = reference_yaw(start, first)  # the UAV starts facing its first target
         self.vehicle.reset(index, start, yaw)
         self.motion.reset(envs)
-        self.ring_stage[ids] = 0
         self.steps[ids] = 0
         self.commands.index_fill_(1, index, 0.0)
         for counter in (self.prev_accel, self.episode_return, self.speed_sum):
@@ -294,10 +292,9 @@ class NavEnv:
         cfg = self.cfg
         position = self._np(self.vehicle.position)
         collision = self.world.surface_distance(position) < cfg.collision_radius
-        size = np.asarray(cfg.world.size)
-        out = ((position < 0.0) | (position > size)).any(-1)
-        first_cp, second_cp = self._crossings(previous, position)
-        crossed = (self.ring_stage == 2).all(-1)
+        out = self.world.outside(position)
+        first_cp, second_cp = self.world.pass_rings(previous, position)
+        crossed = self.world.crossed
         reached = np.linalg.norm(position - self.world.goal, axis=-1) < cfg.success_radius
         terminated = collision | out | reached
         truncated = ~terminated & (self.steps >= cfg.horizon)
@@ -346,40 +343,6 @@ class NavEnv:
         """Nothing to release (the same call stops a ParallelNavEnv's workers)."""
 
     # --------------------------------------------------------------------------- internals
-    def _crossings(
-        self, previous: np.ndarray, position: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Ring checkpoints passed this tick, [B,R] bool each (first, second).
-
-        A checkpoint (0.3 m before / after the ring plane, on its axis) counts as reached when
-        the UAV crosses its plane in the travel direction inside the aperture, which a fast UAV
-        cannot skip between ticks as it could a distance threshold.
-        """
-        wc = self.cfg.world
-        if wc.n_rings == 0:
-            empty = np.zeros((self.batch_size, 0), bool)
-            return empty, empty
-        centre, normal = self.world.ring_centre, self.world.ring_normal
-        lateral = np.stack((-normal[..., 1], normal[..., 0]), -1)
-        rel0 = previous[:, None] - centre
-        rel1 = position[:, None] - centre
-        s0 = (rel0 * normal).sum(-1)
-        s1 = (rel1 * normal).sum(-1)
-
-        def passed(offset: float) -> np.ndarray:
-            f = np.clip((offset - s0) / np.where(s1 == s0, 1.0, s1 - s0), 0.0, 1.0)[..., None]
-            at = rel0 + f * (rel1 - rel0)
-            inside = (np.abs((at[..., :2] * lateral).sum(-1)) < wc.ring_inner_half) & (
-                np.abs(at[..., 2]) < wc.ring_inner_half
-            )
-            return (s0 < offset) & (s1 >= offset) & inside
-
-        first = passed(-wc.checkpoint_offset) & (self.ring_stage == 0)
-        self.ring_stage[first] = 1
-        second = passed(wc.checkpoint_offset) & (self.ring_stage == 1)
-        self.ring_stage[second] = 2
-        return first, second
-
     def _terminal_depth(self, done: np.ndarray) -> Tensor:
         """D_t [n,H,W] of the envs in bool mask ``done``: their latest scan, seen from the
         current pose (D_t does not depend on older frames)."""

@@ -77,6 +77,8 @@ class World:
         self.ball_travelled = np.zeros((b, cfg.n_balls))
         self.ball_wait = np.zeros((b, cfg.n_balls))
         self.ceiling = np.full(b, np.inf)  # roof height per env, inf: none
+        # The episode's progress through its rings: 0, 1 (first checkpoint), 2 (crossed).
+        self.ring_stage = np.zeros((b, cfg.n_rings), np.int64)
         self.episode = np.zeros(b, np.int64)
         self.rng = np.random.default_rng([batch_seed(seed, env_offset), 0x5EED])
 
@@ -119,6 +121,7 @@ class World:
             # always two draws, so the stream does not depend on the probability.
             has_roof, height = rng.random(), rng.uniform(*cfg.ceiling_height)
             self.ceiling[b] = height if has_roof < cfg.ceiling_probability else np.inf
+            self.ring_stage[b] = 0
 
     # ------------------------------------------------------------------------------ motion
     def advance(self, dt: float, uav_position: np.ndarray, uav_goal: np.ndarray) -> None:
@@ -172,6 +175,50 @@ class World:
             np.ascontiguousarray(positions, dtype=np.float64), *self.arrays(), self.ceiling, out
         )
         return out
+
+    def outside(self, positions: np.ndarray) -> np.ndarray:
+        """Whether each UAV centre [B,3] has left the flight volume [0, size]."""
+        return ((positions < 0.0) | (positions > np.asarray(self.cfg.size))).any(-1)
+
+    def pass_rings(self, previous: np.ndarray, positions: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The ring checkpoints passed on the segment ``previous`` -> ``positions`` [B,3],
+        [B,R] bool each (first, second), recorded in ``ring_stage``.
+
+        A checkpoint (``checkpoint_offset`` before / after the ring plane, on its axis) counts
+        as reached when the UAV crosses its plane in the travel direction inside the aperture,
+        which a fast UAV cannot skip between ticks as it could a distance threshold. The second
+        counts only after the first.
+        """
+        cfg = self.cfg
+        if cfg.n_rings == 0:
+            empty = np.zeros((self.batch_size, 0), bool)
+            return empty, empty
+        centre, normal = self.ring_centre, self.ring_normal
+        lateral = np.stack((-normal[..., 1], normal[..., 0]), -1)
+        rel0 = previous[:, None] - centre
+        rel1 = positions[:, None] - centre
+        s0 = (rel0 * normal).sum(-1)
+        s1 = (rel1 * normal).sum(-1)
+
+        def passed(offset: float) -> np.ndarray:
+            f = np.clip((offset - s0) / np.where(s1 == s0, 1.0, s1 - s0), 0.0, 1.0)[..., None]
+            at = rel0 + f * (rel1 - rel0)
+            inside = (np.abs((at[..., :2] * lateral).sum(-1)) < cfg.ring_inner_half) & (
+                np.abs(at[..., 2]) < cfg.ring_inner_half
+            )
+            return (s0 < offset) & (s1 >= offset) & inside
+
+        first = passed(-cfg.checkpoint_offset) & (self.ring_stage == 0)
+        self.ring_stage[first] = 1
+        second = passed(cfg.checkpoint_offset) & (self.ring_stage == 1)
+        self.ring_stage[second] = 2
+        return first, second
+
+    @property
+    def crossed(self) -> np.ndarray:
+        """[B] bool: every ring of the episode crossed (vacuously true without rings)."""
+        return (self.ring_stage == 2).all(-1)
 
     def snapshot(self) -> dict[str, Any]:
         """Everything that determines the world's future, deep-copied."""
