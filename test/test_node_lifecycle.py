@@ -40,8 +40,9 @@ def test_replayed_navigators_stop_within_two_seconds_every_time() -> None:
         subs = [node.create_subscription(TwistStamped, f"/cmd_vel_{i}", commands[i].append, 10)
                 for i in range(AT_ONCE)]
         for _ in range(ROUNDS):
-            navs = [start_navigator(i) for i in range(AT_ONCE)]
+            navs: list[subprocess.Popen] = []
             try:
+                navs.extend(start_navigator(i) for i in range(AT_ONCE))
                 assert ros.spin_until(lambda: all(s.get_publisher_count() > 0 for s in subs),
                                       90.0), "a navigator did not come up"
                 for received in commands.values():

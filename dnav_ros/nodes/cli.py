@@ -102,6 +102,8 @@ def _bag_play(args: argparse.Namespace) -> int:
         remap = parse_remaps(args.remap)
     except ValueError as exc:
         raise SystemExit(f"dnav bag play: {exc}") from None
+    if args.subscribers < 1:
+        raise SystemExit(f"dnav bag play: --subscribers {args.subscribers}: expected 1 or more")
     summary = play(args.bag, rate=args.rate, loop=args.loop, start_offset=args.start_offset,
                    clock=not args.no_clock, topics=args.topics,
                    wait_subscribers=args.wait_subscribers, remap=remap,

@@ -63,7 +63,7 @@ def clearance(cfg: RewardConfig, depth: Tensor) -> Tensor:
 def depth_terms(cfg: RewardConfig, depth: Tensor, sensing_radius: float
                 ) -> tuple[Tensor, Tensor]:
     """(R_s, R_c) of eqs. 10-11 from one D_t: :func:`safety` and :func:`clearance` (the numba
-    backend in one pass over the grids)."""
+    backend's ``depth_terms`` does both in one pass over the grids)."""
     return safety(depth, sensing_radius), clearance(cfg, depth)
 
 

@@ -92,7 +92,8 @@ class Vehicle:
         self.odom_position.index_copy_(0, ids, self._noisy(position))
 
     def step(self, command: Tensor, yaw_target: Tensor, dt: float) -> None:
-        """Advance dt (:func:`kinematics`) and take a new odometry reading."""
+        """Advance dt (:func:`kinematics`, on the backend chosen at construction) and take a new
+        odometry reading."""
         (self.position, self.velocity, self.acceleration, self.yaw, self.rotation
          ) = self.ops.vehicle_step(self.cfg, self.tau, self.position, self.velocity, self.yaw,
                                    command, yaw_target, dt)

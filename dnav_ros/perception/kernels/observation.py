@@ -80,7 +80,8 @@ def scan_depth(
     position: Tensor,
     target: Tensor,
 ) -> Tensor:
-    """:func:`~dnav_ros.perception.observation.scan_depth` in one call: [B,H,W]."""
+    """The backends' ``scan_depth`` (:func:`dnav_ros.perception.backends.torch.scan_depth`) in
+    one call: [B,H,W]."""
     b = points_body.shape[0]
     h, w = cfg.n_elevation, cfg.n_azimuth
     consts, ints, cell_bin = grid_tables(cfg)

@@ -1,4 +1,4 @@
-"""The vehicle step on the numba backend: :meth:`~dnav_ros.sim.vehicle.Vehicle.step` in one
+"""The vehicle step on the numba backend: :func:`~dnav_ros.sim.vehicle.kinematics` in one
 float32 loop."""
 
 from __future__ import annotations
