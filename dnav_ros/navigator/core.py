@@ -26,7 +26,6 @@ from dnav_ros.perception import (
     euler_to_matrix,
     observe,
 )
-from dnav_ros.perception import backends as perception_backends
 from dnav_ros.policy import LoadedPolicy, ModelMismatchError
 
 
@@ -111,7 +110,6 @@ class NavigatorCore:
         self.pcfg = policy.perception
         self.frames = CloudFrame(cfg)
         self.backend = backends.choose("cpu")  # onboard perception runs on the CPU
-        self.ops = perception_backends.get(self.backend)
         self.history = ScanHistory(self.pcfg, backend=self.backend)
         # The model's own time constants: it was trained on this estimate (perception/motion.py).
         self.motion = MotionEstimator(
@@ -179,7 +177,7 @@ class NavigatorCore:
             # positions are: the history starts again from the next scan, as a new episode's
             # does in the simulator (a sim_bridge puts such a gap between episodes).
             self.history = ScanHistory(self.pcfg, backend=self.backend)
-        rotation = self.ops.quaternion_to_matrix(
+        rotation = self.history.ops.quaternion_to_matrix(
             torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
         if twist is not None and twist_in_body:
@@ -336,7 +334,7 @@ class NavigatorCore:
             t1 = time.perf_counter()
             action = self.policy.act(obs)
             t2 = time.perf_counter()
-            velocity = self.ops.action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
+            velocity = self.history.ops.action_to_velocity(action, obs.psi0, self.pcfg.max_speed)[0]
         velocity = velocity.double().numpy()
         speed = float(np.linalg.norm(velocity))
         if speed > self.speed_limit:
@@ -356,7 +354,7 @@ class NavigatorCore:
         """The way-goal switch of training (advance_target), then the goal-reached latch."""
         targets = self.targets
         self.active = int(
-            self.ops.advance_target(
+            self.history.ops.advance_target(
                 position,
                 torch.as_tensor(targets, dtype=torch.float32)[None],
                 torch.tensor([len(targets)]),

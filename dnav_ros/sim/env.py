@@ -29,7 +29,6 @@ from dnav_ros.perception import (
     observe,
     rotate_z,
 )
-from dnav_ros.perception import backends as perception_backends
 from dnav_ros.perception.frames import reference_yaw
 from dnav_ros.sim import backends as sim_backends
 from dnav_ros.sim import rewards
@@ -107,7 +106,6 @@ class NavEnv:
         self.batch_size = b = batch_size
         self.device = torch.device(device) if device is not None else default_device()
         self.backend = backends.choose(self.device, backend)
-        self.perception_ops = perception_backends.get(self.backend)
         self.sim_ops = sim_backends.get(self.backend)
         self.seed = seed
         self.scan_every = cfg.scan_every
@@ -236,7 +234,7 @@ class NavEnv:
         previous = self._apply_action(action, target)
         dones = self._get_dones(previous)
         terms = self._get_rewards(dones, target)
-        self.active = self.perception_ops.advance_target(
+        self.active = self.history.ops.advance_target(
             self.vehicle.odom_position, self.targets, self.n_targets, self.active,
             self.pcfg.waypoint_threshold,
         )
@@ -276,7 +274,7 @@ class NavEnv:
         step toward it facing ``target`` (the active one), the obstacles' motion. Returns the
         positions before the tick (the ring crossings are judged on the segment flown)."""
         v = self.vehicle
-        command = self.perception_ops.action_to_velocity(action.to(self.device), self.psi0,
+        command = self.history.ops.action_to_velocity(action.to(self.device), self.psi0,
                                                          self.pcfg.max_speed)
         self.commands = torch.stack((command, self.commands[0], self.commands[1]))
         previous = self._np(v.position)
@@ -348,7 +346,7 @@ class NavEnv:
         current pose (D_t does not depend on older frames)."""
         ids = np.flatnonzero(done)
         index = self._t(ids, torch.long)
-        return self.perception_ops.scan_depth(
+        return self.history.ops.scan_depth(
             self.pcfg,
             self._t(self.lidar.points[ids]),
             self._t(self.lidar.valid[ids], torch.bool),
