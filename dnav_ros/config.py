@@ -64,6 +64,21 @@ def to_dict(obj: Any) -> dict[str, Any]:
     return plain(dataclasses.asdict(obj))
 
 
+def overlaid(obj: T, overrides: dict[str, Any], *, where: str = "") -> T:
+    """Dataclass ``obj`` with the (nested) fields of ``overrides`` replaced, checked as
+    :func:`from_dict` checks a file: an unknown key is an error."""
+    def merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+        out = dict(base)
+        for key, value in top.items():
+            both = isinstance(value, dict) and isinstance(base.get(key), dict)
+            out[key] = merge(base[key], value) if both else value
+        return out
+
+    if not overrides:
+        return obj
+    return from_dict(type(obj), merge(to_dict(obj), overrides), where=where)
+
+
 def load_yaml(cls: type[T], path: str | Path, section: str | None = None) -> T:
     """Load ``cls`` from a YAML file, optionally from one top-level ``section`` of it."""
     with open(path) as fh:

@@ -116,8 +116,8 @@ def _cast(
         world.ceiling,
         cfg.min_range,
         cfg.max_range,
-        cfg.range_noise_std,
-        cfg.dropout,
+        np.full(b, cfg.range_noise_std[0]),
+        np.full(b, cfg.dropout[0]),
         np.uint64(1),
         cfg.n_sectors,
         points,
@@ -191,8 +191,8 @@ def test_culling_matches_brute_force(scenario: str) -> None:
             world.ceiling,
             0.1,
             10.0,
-            0.0,
-            0.0,
+            np.zeros(b),
+            np.zeros(b),
             np.uint64(1),
             sectors,
             lidar.points,
@@ -219,8 +219,8 @@ def test_cast_order_does_not_change_the_scan() -> None:
         points = np.zeros((3, len(dirs), 3), np.float32)
         valid = np.zeros((3, len(dirs)), bool)
         raycast.cast_scans(origins, rot, np.ascontiguousarray(dirs.T), order, np.ones(3, bool),
-                           *world.arrays(), world.ceiling, 0.1, 10.0, 0.05, 0.1,
-                           np.uint64(9), 64, points, valid)
+                           *world.arrays(), world.ceiling, 0.1, 10.0, np.full(3, 0.05),
+                           np.full(3, 0.1), np.uint64(9), 64, points, valid)
         scans.append((points, valid))
     assert 0.3 < scans[0][1].mean() < 0.95  # obstacles, floor and dropout all at work
     for points, valid in scans[1:]:

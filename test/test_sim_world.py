@@ -48,7 +48,8 @@ def test_presets_start_and_goal_on_different_edges_clear_of_obstacles(scenario: 
     }
     assert (
         sum(counts.values())
-        == wc.n_static + wc.n_linear + wc.n_rotating + 4 * wc.n_rings + wc.n_balls + wc.n_wires
+        == wc.n_static + wc.n_poles + wc.n_linear + wc.n_rotating + 4 * wc.n_rings + wc.n_balls
+        + wc.n_wires
     )
     if wc.n_wires:
         assert (world.capsules[..., 6] <= 0.02).all()
@@ -56,8 +57,8 @@ def test_presets_start_and_goal_on_different_edges_clear_of_obstacles(scenario: 
 
 def test_layout_population_follows_the_config() -> None:
     """Each obstacle class within its configured ranges, placed clear of start, goal and rings;
-    rings on the start-goal line (complex_dynamic plus rings: every class at once)."""
-    wc = dataclasses.replace(load_scenario("complex_dynamic").world, n_rings=2)
+    rings on the start-goal line (projectile plus poles and rings: every class at once)."""
+    wc = dataclasses.replace(load_scenario("projectile").world, n_rings=2, n_poles=20)
     b = 16
     world = World(wc, b, seed=9)
     world.generate(np.arange(b))
@@ -66,9 +67,14 @@ def test_layout_population_follows_the_config() -> None:
     assert ((2 * static[..., 3:5] >= lo) & (2 * static[..., 3:5] <= hi)).all()
     assert (static[..., 2] == static[..., 5]).all()  # standing on the floor
     assert np.allclose(static[..., 6] ** 2 + static[..., 7] ** 2, 1.0)
-    cyl = world.cylinders[:, : world.n_static_cyl]
+    cyl = world.cylinders[:, : world.n_static_cyl - wc.n_poles]
     assert ((2 * cyl[..., 4] >= lo) & (2 * cyl[..., 4] <= hi)).all()
-    assert ((cyl[..., 3] >= wc.static_height[0]) & (cyl[..., 3] <= wc.size[2])).all()
+    tops = np.concatenate((cyl[..., 3], 2 * static[..., 5]), 1)
+    assert ((tops >= wc.static_height_bands[0]) & (tops <= wc.size[2])).all()
+    poles = world.cylinders[:, world.n_static_cyl - wc.n_poles: world.n_static_cyl]
+    assert ((poles[..., 4] >= wc.pole_radius[0]) & (poles[..., 4] <= wc.pole_radius[1])).all()
+    assert (poles[..., 2] == 0.0).all()
+    assert ((poles[..., 3] >= wc.pole_height[0]) & (poles[..., 3] <= wc.size[2])).all()
     # Footprints clear of start and goal by `clearance`, of the rings by their half width too.
     for rows, reach in (
         (world.boxes[:, : world.n_static_boxes], np.hypot(static[..., 3], static[..., 4])),
@@ -137,14 +143,17 @@ def test_generation_is_seeded_per_env_and_episode() -> None:
     assert not np.array_equal(c.boxes, first)
 
 
-# sha256 (first 16 hex) of two episodes of 4 envs, seed 7, of each preset, as laid out by the
-# plain numpy generator that the compiled sim/layout.py replaced: its layouts are those.
+# sha256 (first 16 hex) of two episodes of 4 envs, seed 7, of each preset. Set when the static
+# obstacles took the public D-Nav code's height bands, complex_dynamic lost its balls to
+# projectile, and forest was added.
 LAYOUT_DIGESTS = {
-    "dense_static": "f698cc767fc63ba3",
-    "simple_dynamic": "bf889e1c56121a3d",
-    "medium_dynamic": "fb9f2d8087135b2a",
-    "complex_dynamic": "a70ce635367faf0d",
-    "ring_crossing": "60313d2fcd78c9c0",
+    "dense_static": "61c6da23e7c4821f",
+    "simple_dynamic": "48c7f7c17b1ffe83",
+    "medium_dynamic": "b46e4b6c7d78c998",
+    "complex_dynamic": "d216287dc9c95ac7",
+    "projectile": "dd6d02ed0caeaed5",
+    "ring_crossing": "57056df35dbf869f",
+    "forest": "c739a5aa50910a2f",
     "empty": "dd144f40f7dcf5fe",
 }
 
@@ -366,7 +375,7 @@ def test_scan_pattern_non_repetitive_in_fov_and_noise_model() -> None:
 @pytest.mark.usefixtures("per_point_path")  # the torch step and the CPU kernel
 def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     gen = torch.Generator().manual_seed(0)
-    cfg = VehicleConfig(odom_noise_std=0.3)
+    cfg = VehicleConfig(odom_white_std=0.3)
     v = Vehicle(cfg, 2000, torch.device("cpu"), gen)
     v.reset(torch.arange(2000), torch.tensor([5.0, 5.0, 1.0]).repeat(2000, 1), torch.zeros(2000))
     command = torch.tensor([1.0, 0.0, 0.0]).repeat(2000, 1)
@@ -383,7 +392,7 @@ def test_vehicle_first_order_lag_attitude_and_odometry_noise() -> None:
     torch.testing.assert_close(r @ r.T, torch.eye(3), atol=1e-5, rtol=0)
     # The acceleration limit holds for a huge step in the command.
     v.step(torch.tensor([-100.0, 0.0, 0.0]).repeat(2000, 1), torch.zeros(2000), 0.05)
-    assert v.acceleration.norm(dim=-1).max().item() <= cfg.max_accel + 1e-4
+    assert v.acceleration.norm(dim=-1).max().item() <= cfg.max_accel[1] + 1e-4
     thrust = v.acceleration[0] + torch.tensor([0.0, 0.0, 9.81])
     torch.testing.assert_close(v.rotation[0, :, 2], thrust / thrust.norm(), atol=1e-6, rtol=0)
     # Thrust direction is exactly a + g z: check a leftward + upward case.
@@ -407,13 +416,14 @@ def test_yaw_turns_toward_target_at_bounded_rate() -> None:
 
 def test_vehicle_kernel_matches_torch(choose_path) -> None:
     """The CPU kernel of Vehicle.step against the torch reference on random states: speed and
-    acceleration limits active, yaws all round the circle."""
+    acceleration limits active, yaws all round the circle, each env its own lag, acceleration
+    limit and drag."""
     b = 4000
     states = {}
     for path in ("numba", "torch"):
         choose_path(path)
-        v = Vehicle(VehicleConfig(tau_min=0.2, tau_max=0.8), b, torch.device("cpu"),
-                    torch.Generator().manual_seed(0))
+        cfg = VehicleConfig(tau_min=0.2, tau_max=0.8, max_accel=(4.0, 8.0), drag=(0.0, 0.5))
+        v = Vehicle(cfg, b, torch.device("cpu"), torch.Generator().manual_seed(0))
         v.reset(torch.arange(b), torch.zeros(b, 3), torch.zeros(b))
         g = torch.Generator().manual_seed(3)  # the same states on both paths
         v.velocity = torch.randn(b, 3, generator=g) * 2.0
@@ -427,7 +437,8 @@ def test_vehicle_kernel_matches_torch(choose_path) -> None:
         torch.testing.assert_close(getattr(k, name), getattr(t, name), atol=2e-5, rtol=1e-5)
     dyaw = torch.remainder(k.yaw - t.yaw + math.pi, 2 * math.pi) - math.pi
     assert dyaw.abs().max().item() < 1e-5
-    assert (t.acceleration.norm(dim=-1) > 5.99).float().mean() > 0.2  # the limit was active
+    limited = t.acceleration.norm(dim=-1) > t.max_accel - 1e-3
+    assert limited.float().mean() > 0.2  # the limit was active
 
 
 def test_thin_wire_is_seen_by_the_changing_scan_pattern() -> None:

@@ -1,5 +1,6 @@
-# Table III noise ablation: Medium Dynamic with 0.3 m noise on the LiDAR ranges and on the
-# UAV position (odometry).
+# Table III noise ablation ("With noise", mu_sense = 0.3 m): Medium Dynamic with 0.3 m noise on
+# the LiDAR ranges and 0.3 m of LIO-like position error (RMS of a slowly wandering 3-D offset,
+# 2 s time constant; a 2 deg RMS yaw drift; 5 mm jitter per reading: OdometryErrorConfig.lio).
 name: medium_dynamic_noisy
 world:
   n_static: 200
@@ -9,4 +10,7 @@ world:
 lidar:
   range_noise_std: 0.3
 vehicle:
-  odom_noise_std: 0.3
+  odometry:
+    drift_rms: 0.3
+    yaw_rms_deg: 2.0
+    jitter_std: 0.005

@@ -29,6 +29,7 @@ from dnav_ros.policy.export import load_policy, model_fingerprint, resolve_model
 from dnav_ros.train.variants import DEFAULT_MODELS, variant_model
 
 SCENARIOS = ("dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic")
+EXTRA_SCENARIOS = ("projectile", "forest")
 NOT_TRAINED = "not trained yet"
 NOT_MEASURED = "not measured yet"
 NOTES = "<!-- hand-written notes below: dnav benchmark keeps them -->"
@@ -46,8 +47,9 @@ class Row:
     baseline: str | None = None
     variant: str | None = None  # a trained variant (dnav_ros.train.variants.VARIANTS)
     way_goal: bool | None = None  # override the scenario's way-goal targets
-    odom_noise: float | None = None
+    odom_noise: float | None = None  # LIO-like error of this RMS (m)
     range_noise: float | None = None
+    odom_white_noise: float | None = None  # white position noise (a stress test)
 
     @property
     def spec(self) -> str:
@@ -74,6 +76,14 @@ def protocol() -> list[Row]:
             Row("I", "Single frame (no history)", scenario, variant="dnav_single_frame"),
             Row("I", "Flow-aided depth (FAF-style)", scenario, variant="dnav_flow"),
         ]
+    # Beyond the paper's four: the tossed ball (its Fig. 7 D edge case) and a forest /
+    # warehouse aisle, flown by the shipped model and the baselines.
+    for scenario in EXTRA_SCENARIOS:
+        rows += [
+            Row("I", "D-Nav", scenario, model="builtin:dnav_base"),
+            Row("I", "APF (reactive, same cloud)", scenario, baseline="apf"),
+            Row("I", EXPERT, scenario, baseline="expert"),
+        ]
     rows += [
         # Table II's four rows are stage-2 fine-tunes of one student; evaluated with the
         # way-goal state as they were trained.
@@ -93,10 +103,16 @@ def protocol() -> list[Row]:
             variant="dnav_pipeline"),
         Row("III", "Top-6", "medium_dynamic", variant="dnav_top6"),
         Row("III", "History 6", "medium_dynamic", variant="dnav_history6"),
-        Row("III", "Odometry noise 0.3 m (shipped D-Nav)", "medium_dynamic",
+        # The paper's "With noise (mu_sense = 0.3 m)": range noise and LIO-like odometry
+        # error together; then each alone, and white odometry noise as a stress test.
+        Row("III", "With noise 0.3 m (shipped D-Nav)", "medium_dynamic",
+            model="builtin:dnav_base", odom_noise=0.3, range_noise=0.3),
+        Row("III", "Odometry error 0.3 m, LIO-like (shipped D-Nav)", "medium_dynamic",
             model="builtin:dnav_base", odom_noise=0.3),
         Row("III", "Range noise 0.3 m (shipped D-Nav)", "medium_dynamic",
             model="builtin:dnav_base", range_noise=0.3),
+        Row("III", "White odometry noise 0.3 m, stress (shipped D-Nav)", "medium_dynamic",
+            model="builtin:dnav_base", odom_white_noise=0.3),
     ]
     return rows
 
@@ -146,7 +162,7 @@ def run_row(row: Row, episodes: int, seeds: list[int],
     if path is not None:
         result["model_sha256"] = model_fingerprint(path)
     controller, pcfg = made
-    sim = scenario_for_eval(row.scenario, row.odom_noise, row.range_noise)
+    sim = scenario_for_eval(row.scenario, row.odom_noise, row.range_noise, row.odom_white_noise)
     if row.way_goal is not None:
         sim = dataclasses.replace(sim, way_goal=row.way_goal)
     if sim.vehicle.max_speed != pcfg.max_speed:

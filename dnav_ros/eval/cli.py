@@ -11,6 +11,7 @@ from dnav_ros.cli import print_report
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
+    from dnav_ros.train.config import TEST_SEEDS, VALIDATION_SEEDS
     from dnav_ros.train.variants import DEFAULT_MODELS, DEFAULT_PIPELINE
 
     p = bench_sub.add_parser(
@@ -40,14 +41,20 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--seed", type=int, default=0, help="evaluation seed (worlds never trained on)")
     e.add_argument("--way-goal", choices=("on", "off"), help="override the way-goal targets")
-    e.add_argument("--odom-noise", type=float, help="odometry noise std, m (ablation: 0.3)")
+    e.add_argument("--odom-noise", type=float,
+                   help="LIO-like odometry error, RMS of its slowly wandering offset, m, with a "
+                   "proportional yaw drift and 5 mm jitter (Table III ablation: 0.3)")
+    e.add_argument("--odom-white-noise", type=float,
+                   help="stress test: white noise of this std (m) on every odometry position")
     e.add_argument("--range-noise", type=float, help="LiDAR range noise std, m (ablation: 0.3)")
     e.add_argument("--json", action="store_true", help="print one JSON line")
     e.set_defaults(func=_eval)
 
     bm = sub.add_parser("benchmark", help="Tables I-III: every scenario, seeds x episodes")
     bm.add_argument("--episodes", type=int, default=100)
-    bm.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    bm.add_argument("--seeds", type=int, nargs="+", default=list(TEST_SEEDS),
+                    help="evaluation seeds (default: the test seeds; models are chosen on the "
+                    f"validation seeds {', '.join(map(str, VALIDATION_SEEDS))}, never reported)")
     bm.add_argument("--tables", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"])
     bm.add_argument("--only", nargs="+", help="rows whose label contains one of these")
     bm.add_argument("--out", default="docs/results.md")
@@ -90,7 +97,8 @@ def _eval(args: argparse.Namespace) -> int:
     row = Row("-", args.model or args.baseline, args.scenario, model=args.model,
               baseline=args.baseline,
               way_goal=None if args.way_goal is None else args.way_goal == "on",
-              odom_noise=args.odom_noise, range_noise=args.range_noise)
+              odom_noise=args.odom_noise, range_noise=args.range_noise,
+              odom_white_noise=args.odom_white_noise)
     try:
         result = run_row(row, args.episodes, [args.seed],
                          log=lambda s: print(s, file=sys.stderr))

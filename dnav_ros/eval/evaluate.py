@@ -17,7 +17,7 @@ from torch import Tensor
 
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import Observation
-from dnav_ros.sim.config import SimConfig, load_scenario
+from dnav_ros.sim.config import OdometryErrorConfig, SimConfig, load_scenario
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import EVAL_SEED_BASE
 
@@ -32,18 +32,23 @@ class Privileged(Protocol):
 
 
 def scenario_for_eval(name: str, odom_noise: float | None = None,
-                      range_noise: float | None = None) -> SimConfig:
-    """A preset, optionally with the paper's noise ablation (Table III: 0.3 m)."""
+                      range_noise: float | None = None,
+                      odom_white_noise: float | None = None) -> SimConfig:
+    """A preset, optionally with the paper's sensing-noise ablation (Table III: 0.3 m).
+
+    ``odom_noise``: the LIO-like odometry error of that RMS (:meth:`OdometryErrorConfig.lio`:
+    a slowly wandering offset, a yaw drift, millimetre jitter); ``range_noise``: the std of the
+    LiDAR's range noise; ``odom_white_noise``: white noise of that std on every position, a
+    stress test (no odometry errs like that)."""
     cfg = load_scenario(name)
+    vehicle, lidar = cfg.vehicle, cfg.lidar
     if odom_noise is not None:
-        cfg = dataclasses.replace(
-            cfg, vehicle=dataclasses.replace(cfg.vehicle, odom_noise_std=odom_noise)
-        )
+        vehicle = dataclasses.replace(vehicle, odometry=OdometryErrorConfig.lio(odom_noise))
+    if odom_white_noise is not None:
+        vehicle = dataclasses.replace(vehicle, odom_white_std=odom_white_noise)
     if range_noise is not None:
-        cfg = dataclasses.replace(
-            cfg, lidar=dataclasses.replace(cfg.lidar, range_noise_std=range_noise)
-        )
-    return cfg
+        lidar = dataclasses.replace(lidar, range_noise_std=range_noise)
+    return dataclasses.replace(cfg, vehicle=vehicle, lidar=lidar)
 
 
 def evaluate(

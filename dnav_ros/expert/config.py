@@ -46,6 +46,10 @@ class ExpertConfig:
     influence: float = 0.6  # m: the clearance barrier acts this far beyond the required margin
     barrier_weight: float = 1.0
     smooth_weight: float = 0.3  # per (m/s / v_max) of change from the previous choice
+    # s per (m^2 s) outside the episode's altitude band (the reward's R_alt band: start and
+    # targets' heights +- its margin): the same 8 as the reward, so the teacher does not climb
+    # over an obstacle the student's -7 deg edge cannot see the top of. 0: climbs are free.
+    altitude_weight: float = 8.0
     # What "the previous choice" (a candidate and the smoothness reference) is: "command", the
     # command the vehicle flew last tick; or "velocity", the vehicle's velocity now. A student
     # sees its velocity (estimated from odometry) but not the command it sent, so with
@@ -69,7 +73,8 @@ class ExpertConfig:
             raise ValueError(f"ExpertConfig: need climbs, route_cell > 0, blocked cost >= 1 in "
                              f"{self}")
         if (self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0
-                or self.clear_below < 0.0 or self.previous not in ("command", "velocity")):
+                or self.clear_below < 0.0 or self.altitude_weight < 0.0
+                or self.previous not in ("command", "velocity")):
             raise ValueError(f"ExpertConfig: invalid {self}")
 
     @property

@@ -22,9 +22,12 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    ``axis_weight`` x the distance off the ring's axis; horizontally the remaining distance is
    the route's cost-to-go, :mod:`dnav_ros.expert.route`); + the clearance barrier,
    barrier_weight * sum_k check_s ((influence - clearance_k) / influence)^2 over the points
-   closer than the influence; + smooth_weight * |v_c - v_previous| / v_max. A candidate whose
-   clearance goes negative at any check is *colliding*. The best non-colliding candidate is
-   chosen; when every candidate collides, the one with the smallest worst violation.
+   closer than the influence; + the altitude term, altitude_weight * sum_k check_s excess_k^2,
+   excess_k the metres outside the episode's altitude band (R_alt's band: the start and
+   targets' heights +- the reward's margin); + smooth_weight * |v_c - v_previous| / v_max. A
+   candidate whose clearance goes negative at any check is *colliding*. The best non-colliding
+   candidate is chosen; when every candidate collides, the one with the smallest worst
+   violation.
 """
 
 from __future__ import annotations
@@ -132,19 +135,20 @@ def _predict(n, k_checks, check_s, growth, vis_kind, vis_rows, vis_motion, pred,
 def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, max_speed,
              max_accel,
              target, axis, axis_weight, field, cell, n, vis_kind, vis_growth, pred, pred_xy,
-             vis_rxy, size, ceiling, base, below, influence, arrive, barrier_weight, give_up,
-             bound):
-    """(time to go, barrier sum, worst violation) of one command.
+             vis_rxy, size, ceiling, base, below, influence, arrive, barrier_weight, band_lo,
+             band_hi, altitude_weight, give_up, bound):
+    """(time to go, penalties, worst violation) of one command; the penalties are the
+    weighted clearance barrier and altitude terms, in seconds.
 
     Stops early when ``give_up`` (a free candidate exists) and it collides (a positive
     violation), or once its cost can no longer beat ``bound`` (time to go is at least
-    t_k + (distance - arrive) / v_max; the barrier only grows): then time to go is inf."""
+    t_k + (distance - arrive) / v_max; the penalties only grow): then time to go is inf."""
     k_cmd = max_speed / max(math.sqrt(ux * ux + uy * uy + uz * uz), max_speed)
     ux, uy, uz = ux * k_cmd, uy * k_cmd, uz * k_cmd
     px, py, pz = p0[0], p0[1], p0[2]
     vx, vy, vz = v0[0], v0[1], v0[2]
     top = min(ceiling, size[2])
-    togo, barrier, worst = np.inf, 0.0, -np.inf
+    togo, barrier, altitude, worst = np.inf, 0.0, 0.0, -np.inf
     for k in range(k_checks):
         if k == commit:
             ux = uy = uz = 0.0  # then brake: a candidate must leave a way to stop
@@ -158,13 +162,15 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
             py += vy * dt
             pz += vz * dt
         t = (k + 1) * check_s
+        excess = max(0.0, pz - band_hi) + max(0.0, band_lo - pz)
+        altitude += excess * excess
+        penalty = (barrier_weight * barrier + altitude_weight * altitude) * check_s
         ex, ey, ez = px - target[0], py - target[1], pz - target[2]
         distance = math.sqrt(ex * ex + ey * ey + ez * ez)
         if togo == np.inf and distance < arrive:
             togo = t
-        elif togo == np.inf and t + barrier_weight * barrier * check_s + max(
-                0.0, distance - arrive) / max_speed >= bound:
-            return np.inf, barrier * check_s, worst
+        elif togo == np.inf and t + penalty + max(0.0, distance - arrive) / max_speed >= bound:
+            return np.inf, penalty, worst
         # The flight volume's faces; values beyond the influence change nothing, so they cap.
         clear = min(influence, min(pz, top - pz, px, size[0] - px, py, size[1] - py) - base)
         for i in range(n):
@@ -191,17 +197,17 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
             lx, ly, lz = ex - along * axis[0], ey - along * axis[1], ez - along * axis[2]
             remaining += axis_weight * math.sqrt(lx * lx + ly * ly + lz * lz)
         togo = k_checks * check_s + remaining / max_speed
-    return togo, barrier * check_s, worst
+    return togo, (barrier_weight * barrier + altitude_weight * altitude) * check_s, worst
 
 
 @nb.njit(**JIT)
-def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields, cell,
-               ceilings, previous,
+def _plan_envs(lo, hi, positions, velocities, tau, max_accel, bands, targets, axes, active,
+               fields, cell, ceilings, previous,
                boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, mover_target,
                mover_speed, rot_rate, ball_velocity, size, speeds, grid_heading, grid_climb,
-               grid_speed, dt, substeps, k_checks, commit, check_s, max_speed, max_accel,
-               radius, base, below, growth, influence, arrive, barrier_weight, smooth_weight,
-               axis_weight, forced, out_command, out_cost, out_worst):
+               grid_speed, dt, substeps, k_checks, commit, check_s, max_speed, radius, base,
+               below, growth, influence, arrive, barrier_weight, altitude_weight,
+               smooth_weight, axis_weight, forced, out_command, out_cost, out_worst):
     total = boxes.shape[1] + cylinders.shape[1] + spheres.shape[1] + capsules.shape[1]
     vis_kind = np.empty(total, np.int64)
     vis_rows = np.zeros((total, _ROW))
@@ -264,12 +270,13 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
                 change = math.sqrt((ux - prev[0]) ** 2 + (uy - prev[1]) ** 2 + (uz - prev[2]) ** 2)
             smooth = smooth_weight * change / max_speed
             bound = best_cost - smooth if have_free else np.inf
-            togo, barrier, worst = _rollout(
+            togo, penalty, worst = _rollout(
                 ux, uy, uz, p0, v0, tau[b], dt, substeps, k_checks, commit, check_s, max_speed,
-                max_accel, target, axes[b], w_axis, fields[b, active[b]], cell, n, vis_kind,
+                max_accel[b], target, axes[b], w_axis, fields[b, active[b]], cell, n, vis_kind,
                 vis_growth, pred, pred_xy, vis_rxy, size, ceilings[b], base, column, influence,
-                arrive, barrier_weight, have_free, bound)
-            cost = togo + barrier_weight * barrier + smooth
+                arrive, barrier_weight, bands[b, 0], bands[b, 1], altitude_weight, have_free,
+                bound)
+            cost = togo + penalty + smooth
             if worst <= 0.0:
                 better = not have_free or cost < best_cost
                 have_free = True
@@ -283,22 +290,23 @@ def _plan_envs(lo, hi, positions, velocities, tau, targets, axes, active, fields
 
 
 @nb.njit(parallel=True, **JIT)
-def _plan_parallel(chunks, positions, velocities, tau, targets, axes, active, fields, cell,
-                   ceilings, previous, boxes, cylinders, spheres, capsules, lin_box, lin_cyl,
-                   rot_box, mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,
-                   grid_heading, grid_climb, grid_speed, dt, substeps, k_checks, commit, check_s,
-                   max_speed, max_accel, radius, base, below, growth, influence, arrive,
-                   barrier_weight, smooth_weight, axis_weight, forced, out_command, out_cost,
-                   out_worst):
-    n = positions.shape[0]
-    for c in nb.prange(chunks):
-        _plan_envs(c * n // chunks, (c + 1) * n // chunks, positions, velocities, tau, targets,
-                   axes, active, fields, cell, ceilings, previous, boxes, cylinders, spheres,
+def _plan_parallel(chunks, positions, velocities, tau, max_accel, bands, targets, axes,
+                   active, fields, cell, ceilings, previous, boxes, cylinders, spheres,
                    capsules, lin_box, lin_cyl, rot_box, mover_target, mover_speed, rot_rate,
                    ball_velocity, size, speeds, grid_heading, grid_climb, grid_speed, dt,
-                   substeps, k_checks, commit, check_s, max_speed, max_accel, radius, base,
-                   below, growth, influence, arrive, barrier_weight, smooth_weight, axis_weight,
-                   forced, out_command, out_cost, out_worst)
+                   substeps, k_checks, commit, check_s, max_speed, radius, base, below, growth,
+                   influence, arrive, barrier_weight, altitude_weight, smooth_weight,
+                   axis_weight, forced, out_command, out_cost, out_worst):
+    n = positions.shape[0]
+    for c in nb.prange(chunks):
+        _plan_envs(c * n // chunks, (c + 1) * n // chunks, positions, velocities, tau,
+                   max_accel, bands, targets, axes, active, fields, cell, ceilings, previous,
+                   boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box,
+                   mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,
+                   grid_heading, grid_climb, grid_speed, dt, substeps, k_checks, commit,
+                   check_s, max_speed, radius, base, below, growth, influence, arrive,
+                   barrier_weight, altitude_weight, smooth_weight, axis_weight, forced,
+                   out_command, out_cost, out_worst)
 
 
 def plan(args: tuple) -> None:

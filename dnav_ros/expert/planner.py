@@ -18,7 +18,7 @@ from torch import Tensor
 
 from dnav_ros.expert import kernels, route
 from dnav_ros.expert.config import ExpertConfig
-from dnav_ros.perception import velocity_to_action
+from dnav_ros.perception import rotate_z, velocity_to_action
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.env import NavEnv
 
@@ -95,15 +95,16 @@ class Expert:
         command, cost, worst = np.zeros((b, 3)), np.empty(b), np.empty(b)
         kernels.plan((
             host_f64(vehicle.position), host_f64(vehicle.velocity), host_f64(vehicle.tau),
-            host_f64(env.target), axes, active, self.fields, c.route_cell, world.ceiling,
+            host_f64(vehicle.max_accel), host_f64(env.altitude_band), host_f64(env.target),
+            axes, active, self.fields, c.route_cell, world.ceiling,
             self.previous, world.boxes, world.cylinders, world.spheres, world.capsules,
             world.lin_boxes.start, world.lin_cyl.start, world.rot_boxes.start,
             world.mover_target, world.mover_speed, world.rot_rate, world.ball_velocity,
             np.asarray(sim.world.size, np.float64), self.speeds, self.grid_heading,
             self.grid_climb, self.grid_speed, sim.dt, substeps, checks, commit, check_s,
-            sim.vehicle.max_speed, sim.vehicle.max_accel, c.visible_radius,
-            sim.collision_radius + c.margin, c.clear_below, c.margin_growth, c.influence,
-            arrive, c.barrier_weight, c.smooth_weight, c.axis_weight, forced, command, cost,
+            sim.vehicle.max_speed, c.visible_radius, sim.collision_radius + c.margin,
+            c.clear_below, c.margin_growth, c.influence, arrive, c.barrier_weight,
+            c.altitude_weight, c.smooth_weight, c.axis_weight, forced, command, cost,
             worst,
         ))
         return command, cost, worst
@@ -135,6 +136,8 @@ class Expert:
         """The plan as the policy's normalised action [B,3] (goal-aligned frame of the env's
         latest observation, as :func:`~dnav_ros.perception.action_to_velocity` reads it)."""
         command = torch.as_tensor(self.plan(env), dtype=torch.float32, device=env.device)
+        # The plan is in the true world frame, an action in the odometry's (yawed by its drift).
+        command = rotate_z(command, env.vehicle.yaw_drift[1])
         return velocity_to_action(command, env.psi0, env.pcfg.max_speed)
 
     def controller(self, env: NavEnv) -> Callable[[Observation], Tensor]:

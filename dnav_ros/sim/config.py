@@ -3,12 +3,25 @@ source of truth; ``config/scenarios/<name>.yaml`` holds only what a preset chang
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 from dnav_ros.config import load_yaml
 from dnav_ros.perception.config import PerceptionConfig
+
+
+def span(obj: object, name: str, low: float = 0.0) -> tuple[float, float]:
+    """Field ``name`` of a frozen config as the (lo, hi) range drawn per episode: a single
+    number is the fixed range (x, x), stored back as one; refuses lo > hi or lo < ``low``."""
+    value = getattr(obj, name)
+    lo, hi = (value, value) if isinstance(value, (int, float)) else tuple(value)
+    if not low <= lo <= hi:
+        raise ValueError(f"{type(obj).__name__}.{name}: need {low} <= lo <= hi, not {value!r}")
+    object.__setattr__(obj, name, (lo, hi))
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -20,31 +33,91 @@ class LidarConfig:
     elevation_max_deg: float = 52.0
     min_range: float = 0.1  # m: closer returns are dropped, as the Mid-360 does
     max_range: float = 10.0  # m: no return beyond (only r_s + margin is ever used downstream)
-    range_noise_std: float = 0.02  # m, along the ray (0.3 for the paper's noise ablation)
-    dropout: float = 0.0  # probability that a return is lost
+    # Fields given as (lo, hi) are drawn per episode (a number is a fixed value): training
+    # randomises them, the evaluation presets fix them.
+    range_noise_std: tuple[float, float] = (0.02, 0.02)  # m, along the ray (0.3: noise ablation)
+    # Probability that a return is lost: a real scan's point count varies with the sensor's
+    # rate setting, the driver and what the surfaces reflect.
+    dropout: tuple[float, float] = (0.0, 0.0)
     scan_rate_hz: float = 10.0  # 10 (Mid-360 default) or 20; must divide the control rate
     n_sectors: int = 64  # azimuth buckets for obstacle culling (1 = no angular culling)
 
     def __post_init__(self) -> None:
-        if self.n_rays < 1 or self.n_sectors < 1 or not 0.0 <= self.dropout < 1.0:
+        span(self, "range_noise_std")
+        if self.n_rays < 1 or self.n_sectors < 1 or not span(self, "dropout")[1] < 1.0:
             raise ValueError(f"LidarConfig: invalid {self}")
         if not 0.0 < self.min_range < self.max_range:
             raise ValueError(f"LidarConfig: need 0 < min_range < max_range in {self}")
 
 
 @dataclass(frozen=True)
+class OdometryErrorConfig:
+    """The error of a LiDAR-inertial odometry (FAST-LIO style) in the pose the policy reads.
+
+    A LIO's position does not jump from scan to scan: it wanders slowly (decimetres over
+    seconds) with millimetre jitter on top, and its yaw drifts. Each of the drift's axes is a
+    second-order Gauss-Markov process (white noise through two first-order lags of time
+    constant ``drift_tau``: autocorrelation (1 + |t|/T) e^{-|t|/T}), smooth enough that the
+    velocity differentiated from it errs by about drift_rms / (sqrt(3) drift_tau) per axis, not
+    by metres per second as white position noise at 20 Hz would. The yaw drift is the same
+    process with ``yaw_tau``. An episode draws one severity u in [0, 1] and uses
+    lo + u (hi - lo) of both ranges, so a worse odometry drifts in position and yaw at once.
+    """
+
+    drift_rms: tuple[float, float] = (0.0, 0.0)  # m: RMS of the 3-D offset (per axis / sqrt 3)
+    drift_tau: float = 2.0  # s
+    yaw_rms_deg: tuple[float, float] = (0.0, 0.0)
+    yaw_tau: float = 10.0  # s
+    jitter_std: float = 0.0  # m per axis, white, on every reading
+
+    def __post_init__(self) -> None:
+        span(self, "drift_rms")
+        span(self, "yaw_rms_deg")
+        if self.drift_tau <= 0.0 or self.yaw_tau <= 0.0 or self.jitter_std < 0.0:
+            raise ValueError(f"OdometryErrorConfig: invalid {self}")
+
+    @property
+    def active(self) -> bool:
+        return max(self.drift_rms[1], self.yaw_rms_deg[1], self.jitter_std) > 0.0
+
+    @classmethod
+    def lio(cls, rms: float) -> OdometryErrorConfig:
+        """The LIO-like error of ``dnav eval --odom-noise RMS``: drift of that RMS (2 s time
+        constant), a yaw drift of 2 deg RMS per 0.3 m (10 s) and 5 mm of jitter per reading."""
+        yaw = 2.0 * rms / 0.3
+        return cls(drift_rms=(rms, rms), yaw_rms_deg=(yaw, yaw), jitter_std=0.005 if rms else 0.0)
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
-    """Point-mass quadrotor tracking a velocity command through a first-order lag."""
+    """Point-mass quadrotor tracking a velocity command through a first-order lag.
+
+    Fields given as (lo, hi) are drawn per episode (a number is a fixed value): what a real
+    multirotor and its autopilot vary and one scenario holds fixed."""
 
     max_speed: float = 3.0  # v_max, m/s: commands are clamped to this norm
     tau_min: float = 0.45  # s, lag time constant drawn per episode from [tau_min, tau_max]
     tau_max: float = 0.45
-    max_accel: float = 6.0  # m/s^2, norm limit on the tracking acceleration
+    max_accel: tuple[float, float] = (6.0, 6.0)  # m/s^2, norm limit on the tracking acceleration
+    # Control ticks from the scan the policy acted on to its command reaching the vehicle (the
+    # pipeline's and the link's latency): an episode draws an integer in [lo, hi].
+    command_delay: tuple[int, int] = (0, 0)
+    # 1/s: the vehicle tilts to hold against drag -drag * v as well as to accelerate, so it
+    # cruises pitched forward (about 5 deg at 3 m/s for drag 0.3) as a real multirotor does.
+    drag: tuple[float, float] = (0.0, 0.0)
     max_yaw_rate: float = 2.0  # rad/s: the heading turns toward the active target at most this fast
-    odom_noise_std: float = 0.0  # m, white noise on the reported position (0.3 for the ablation)
+    odometry: OdometryErrorConfig = field(default_factory=OdometryErrorConfig)
+    # m, white noise on every reported position: a stress test only (no LIO errs like this; the
+    # velocity differentiated from it errs by several m/s), ``dnav eval --odom-white-noise``.
+    odom_white_std: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.tau_min <= self.tau_max or self.max_speed <= 0 or self.max_accel <= 0:
+        delay = span(self, "command_delay")
+        object.__setattr__(self, "command_delay", tuple(int(d) for d in delay))
+        span(self, "drag")
+        if (not 0.0 < self.tau_min <= self.tau_max or self.max_speed <= 0
+                or span(self, "max_accel")[0] <= 0 or delay != self.command_delay
+                or self.odom_white_std < 0.0 or not math.isfinite(self.max_accel[1])):
             raise ValueError(f"VehicleConfig: invalid {self}")
 
 
@@ -60,7 +133,16 @@ class WorldConfig:
     clearance: float = 1.5  # no static obstacle within this xy radius of start, goal, rings
     n_static: int = 300  # half boxes, half vertical cylinders
     static_width: tuple[float, float] = (0.4, 1.1)
-    static_height: tuple[float, float] = (1.0, 4.5)
+    # Heights of the static obstacles as the public D-Nav (and NavRL) training code draws them:
+    # a band of ``static_height_bands`` (edges, m) with probability ``static_height_weights``,
+    # uniform inside it; clipped at size[2], so the 4-6 m band stands as tall as the volume.
+    static_height_bands: tuple[float, ...] = (1.0, 1.5, 2.0, 4.0, 6.0)
+    static_height_weights: tuple[float, ...] = (0.10, 0.15, 0.20, 0.55)
+    # Thin static poles (trunks, posts, pipes: vertical cylinders thinner than static_width),
+    # appended to the static cylinders.
+    n_poles: int = 0
+    pole_radius: tuple[float, float] = (0.1, 0.2)
+    pole_height: tuple[float, float] = (4.0, 6.0)
     n_linear: int = 0  # dynamic cuboids and cylinders moving toward random targets
     n_rotating: int = 0  # bars / baffles rotating in place about the vertical axis
     dynamic_width: tuple[float, float] = (0.4, 1.1)
@@ -95,6 +177,11 @@ class WorldConfig:
     def __post_init__(self) -> None:
         if min(self.size) <= 0 or self.n_static < 0 or self.wire_radius[1] > 0.02:
             raise ValueError(f"WorldConfig: invalid {self}")
+        edges, weights = self.static_height_bands, self.static_height_weights
+        if (len(edges) != len(weights) + 1 or any(b <= a for a, b in pairwise(edges))
+                or min(weights) < 0.0 or abs(sum(weights) - 1.0) > 1e-9 or edges[0] <= 0.0
+                or self.n_poles < 0 or not 0.0 < self.pole_radius[0] <= self.pole_radius[1]):
+            raise ValueError(f"WorldConfig: invalid static heights or poles in {self}")
         low, high = self.ceiling_height
         # Where roofs are drawn, a start or goal at the top of height_range must clear the
         # lowest by more than the 0.3 m collision radius (SimConfig.collision_radius).
@@ -117,6 +204,12 @@ class RewardConfig:
     goal: float = 3.0  # R_g
     cross: tuple[float, float] = (3.0, 10.0)  # R_cross at the first and second checkpoint
     crossing: bool = False  # eq. 14 mission stage
+    # R_alt, the public D-Nav training code's altitude term, added to eq. 13: -altitude_weight x
+    # the squared metres above the highest of start and targets + altitude_margin, or below the
+    # lowest - altitude_margin, per step. A Mid-360 sees nothing below -7 deg: a policy that
+    # climbs to hop over an obstacle loses the tops of the next ones. 0: eq. 13 alone.
+    altitude_weight: float = 8.0
+    altitude_margin: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -171,8 +264,10 @@ PRESETS = (
     "simple_dynamic",
     "medium_dynamic",
     "complex_dynamic",
+    "projectile",
     "ring_crossing",
     "medium_dynamic_noisy",
+    "forest",
 )
 
 

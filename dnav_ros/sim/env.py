@@ -110,7 +110,7 @@ class NavEnv:
         self.seed = seed
         self.scan_every = cfg.scan_every
         self.world = World(cfg.world, b, seed, env_offset)
-        noise = 3.0 * cfg.lidar.range_noise_std + 0.01
+        noise = 3.0 * cfg.lidar.range_noise_std[1] + 0.01
         cull = None if full_range_scans else self.pcfg.keep_radius + noise
         own_seed = batch_seed(seed, env_offset)
         self.lidar = Lidar(cfg.lidar, b, own_seed, cull)
@@ -121,7 +121,7 @@ class NavEnv:
         # The policy sees v and a as estimated from odometry positions, as onboard (eq. 8).
         self.motion = MotionEstimator(self.pcfg.velocity_tau, self.pcfg.accel_tau, math.inf, b)
         # Pose of each env's latest scan (its points stay in the LiDAR's buffers): terminal D_t.
-        self.scan_rotation = self.vehicle.rotation.clone()
+        self.scan_rotation = self.vehicle.odom_rotation.clone()
         self.scan_position = self.vehicle.odom_position.clone()
         n_rings = cfg.world.n_rings
         n_targets = n_rings + 1 if cfg.way_goal else 1
@@ -129,6 +129,8 @@ class NavEnv:
         self.targets = torch.zeros(b, n_targets, 3, device=dev)
         self.n_targets = torch.full((b,), n_targets, dtype=torch.long, device=dev)
         self.active = torch.zeros(b, dtype=torch.long, device=dev)
+        # Each episode's altitude band [B,2] (R_alt): its start and targets' heights, widened.
+        self.altitude_band = torch.zeros(b, 2, device=dev)
         self.steps = np.zeros(b, np.int64)
         # Scans are staggered over the envs so each tick casts about B / scan_every of them.
         self.phase = (env_offset + np.arange(b)) % self.scan_every
@@ -165,7 +167,7 @@ class NavEnv:
         v = self.vehicle
         self.lidar.scan(self.world, self._np(v.position), self._np(v.rotation), envs, self.tick)
         envs_t = self._t(envs, torch.bool)[:, None]  # where, not masked copies: no nonzero
-        self.scan_rotation = torch.where(envs_t[..., None], v.rotation, self.scan_rotation)
+        self.scan_rotation = torch.where(envs_t[..., None], v.odom_rotation, self.scan_rotation)
         self.scan_position = torch.where(envs_t, v.odom_position, self.scan_position)
 
     def _push(self, envs: np.ndarray, reset: np.ndarray | None = None) -> None:
@@ -174,7 +176,7 @@ class NavEnv:
         self.history.push(
             self._t(self.lidar.points),
             self._t(self.lidar.valid, torch.bool),
-            v.rotation,
+            v.odom_rotation,
             v.odom_position,
             scanned=self._t(envs, torch.bool),
             reset=None if reset is None else self._t(reset, torch.bool),
@@ -208,9 +210,14 @@ class NavEnv:
             points = self.world.goal[ids, None]
         self.targets.index_copy_(0, index, self._t(points))
         self.active.index_fill_(0, index, 0)
+        heights = torch.cat((start[:, None, 2], self.targets[index, :, 2]), 1)
+        margin = self.cfg.reward.altitude_margin
+        band = torch.stack((heights.amin(1) - margin, heights.amax(1) + margin), 1)
+        self.altitude_band.index_copy_(0, index, band)
         first = self.targets[index, 0]
         yaw = reference_yaw(start, first)  # the UAV starts facing its first target
         self.vehicle.reset(index, start, yaw)
+        self.lidar.reset(ids, self.gen)
         self.motion.reset(envs)
         self.steps[ids] = 0
         self.commands.index_fill_(1, index, 0.0)
@@ -317,6 +324,7 @@ class NavEnv:
                 v.acceleration,
                 self.prev_accel,
             ),
+            "altitude": rewards.altitude(rc, v.position, self.altitude_band),
             "out_of_bounds": self._t(dones.out * rc.out_of_bounds),
             "goal": self._t(goal_ok * rc.goal),
             "cross": self._t(np.broadcast_to(cross, (self.batch_size,)).copy()),

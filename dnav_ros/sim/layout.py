@@ -67,10 +67,10 @@ def draw(rng, p, boxes, cylinders, spheres, capsules, start, goal, ring_centre, 
         clear[2 + k, 0], clear[2 + k, 1] = ring_centre[k, 0], ring_centre[k, 1]
         radii[2 + k] = p.clearance + (p.ring_inner_half + p.ring_bar)
 
-    # Static boxes and cylinders.
+    # Static boxes and cylinders, then the thin poles (static cylinders too).
     nb_, nc = split(p.n_static)
     half = rng.uniform(p.static_width[0], p.static_width[1], (nb_, 2))
-    height = rng.uniform(p.static_height[0], p.static_height[1], nb_)
+    height = static_heights(rng, p.static_height_bands, p.static_height_weights, nb_)
     reach = np.empty(nb_)
     for i in range(nb_):
         half[i, 0], half[i, 1] = 0.5 * half[i, 0], 0.5 * half[i, 1]
@@ -81,12 +81,21 @@ def draw(rng, p, boxes, cylinders, spheres, capsules, start, goal, ring_centre, 
     for i in range(nb_):
         _box_row(boxes[i], xy[i], 0.5 * height[i], half[i], 0.5 * height[i], yaw[i])
     radius = rng.uniform(p.static_width[0], p.static_width[1], nc)
-    height = rng.uniform(p.static_height[0], p.static_height[1], nc)
+    height = static_heights(rng, p.static_height_bands, p.static_height_weights, nc)
     for i in range(nc):
         radius[i], height[i] = 0.5 * radius[i], min(height[i], size[2])
     xy = _free_xy(rng, size, nc, clear, radii, radius)
     for i in range(nc):
         _cylinder_row(cylinders[i], xy[i], height[i], radius[i])
+    npl = p.n_poles
+    radius = rng.uniform(p.pole_radius[0], p.pole_radius[1], npl)
+    height = rng.uniform(p.pole_height[0], p.pole_height[1], npl)
+    for i in range(npl):
+        height[i] = min(height[i], size[2])
+    xy = _free_xy(rng, size, npl, clear, radii, radius)
+    for i in range(npl):
+        _cylinder_row(cylinders[nc + i], xy[i], height[i], radius[i])
+    nc += npl  # the linear movers' cylinders follow every static one
 
     # Linear movers: cuboids then cylinders, anchored clear of start and goal.
     nlb, nlc = split(p.n_linear)
@@ -160,6 +169,22 @@ def draw(rng, p, boxes, cylinders, spheres, capsules, start, goal, ring_centre, 
         for j in range(3):
             ball_velocity[i, j] = 0.0
         ball_travelled[i], ball_wait[i] = 0.0, wait[i]
+
+
+@nb.njit(**EXACT)
+def static_heights(rng, edges, weights, n):
+    """n heights [n]: a band between consecutive ``edges`` chosen with probability
+    ``weights``, then uniform inside it (the public D-Nav code's static obstacles)."""
+    band = rng.uniform(0.0, 1.0, n)
+    inside = rng.uniform(0.0, 1.0, n)
+    out = np.empty(n)
+    for i in range(n):
+        k, cumulative = 0, weights[0]
+        while band[i] >= cumulative and k < len(weights) - 1:
+            k += 1
+            cumulative += weights[k]
+        out[i] = edges[k] + inside[i] * (edges[k + 1] - edges[k])
+    return out
 
 
 @nb.njit(**EXACT)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 
 from dnav_ros.sim.config import LidarConfig
 from dnav_ros.sim.kernels import raycast
@@ -70,7 +71,17 @@ class Lidar:
         self.max_range = cfg.max_range if cull_range is None else min(cfg.max_range, cull_range)
         self.points = np.zeros((batch_size, cfg.n_rays, 3), np.float32)
         self.valid = np.zeros((batch_size, cfg.n_rays), bool)
+        # Each episode's range noise and dropout, drawn by reset() from the config's ranges.
+        self.noise_std = np.full(batch_size, cfg.range_noise_std[0])
+        self.dropout = np.full(batch_size, cfg.dropout[0])
         self._pattern: tuple[int, np.ndarray, np.ndarray] | None = None  # frame, dirs, order
+
+    def reset(self, ids: np.ndarray, generator: torch.Generator) -> None:
+        """Draw the range noise and dropout of new episodes in the envs of index ``ids``."""
+        u = torch.rand(2, len(ids), generator=generator, dtype=torch.float64).numpy()
+        for values, (lo, hi), draw in ((self.noise_std, self.cfg.range_noise_std, u[0]),
+                                       (self.dropout, self.cfg.dropout, u[1])):
+            values[ids] = lo + (hi - lo) * draw
 
     def pattern(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Ray directions of scan ``frame`` as the kernel takes them ([3,N], one row per
@@ -105,8 +116,8 @@ class Lidar:
             world.ceiling,
             cfg.min_range,
             self.max_range,
-            cfg.range_noise_std,
-            cfg.dropout,
+            self.noise_std,
+            self.dropout,
             key,
             cfg.n_sectors,
             self.points,

@@ -21,6 +21,7 @@ TERMS = (
     "safety",
     "clearance",
     "smoothness",
+    "altitude",
     "out_of_bounds",
     "goal",
     "cross",
@@ -84,6 +85,16 @@ def smoothness(
     return -cfg.lambda_v * dv - cfg.lambda_a * (accel - accel_1).norm(dim=-1)
 
 
+def altitude(cfg: RewardConfig, position: Tensor, band: Tensor) -> Tensor:
+    """R_alt, an addition to eq. 13 from the public D-Nav training code: -altitude_weight x
+    the squared height above band[:, 1] or below band[:, 0] (each episode's start and targets'
+    heights, widened by altitude_margin), 0 inside the band."""
+    z = position[:, 2]
+    excess = (z - band[:, 1]).clamp_min(0.0) + (band[:, 0] - z).clamp_min(0.0)
+    return -cfg.altitude_weight * excess.square()
+
+
 def total(terms: dict[str, Tensor]) -> Tensor:
-    """Eq. 13 (R_base) plus R_cross (eq. 14; zero unless the mission stage is on)."""
+    """Eq. 13 (R_base, with R_alt) plus R_cross (eq. 14; zero unless the mission stage is
+    on)."""
     return torch.stack([terms[k] for k in TERMS]).sum(0)

@@ -5,7 +5,7 @@ compiled ray caster reads them directly), CPU-side whatever device the vehicle s
 order per kind, every env the same counts:
 
 * boxes: static | linear movers | rotating bars | ring bars (4 per ring)
-* cylinders: static | linear movers
+* cylinders: static | thin poles | linear movers
 * spheres: thrown balls
 * capsules: thin wires (static)
 
@@ -55,6 +55,7 @@ class World:
         b = batch_size
         self._params = layout.layout_params(cfg)
         self.n_static_boxes, self.n_static_cyl = layout.split(cfg.n_static)
+        self.n_static_cyl += cfg.n_poles
         self.nlin_boxes, self.nlin_cyl = layout.split(cfg.n_linear)
         n_boxes = self.n_static_boxes + self.nlin_boxes + cfg.n_rotating + 4 * cfg.n_rings
         self.boxes = np.zeros((b, n_boxes, geometry.BOX_COLS))

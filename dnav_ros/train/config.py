@@ -62,6 +62,11 @@ class TrainConfig:
     # evaluation presets are roofless, like outdoor flights, so a policy must not count on one;
     # low indoor halls must still work, so some episodes have one.
     ceiling_probability: float = 0.3
+    # YAML file of SimConfig fields laid over every training scenario: the ranges a real flight
+    # varies and the evaluation presets hold fixed (vehicle lag, acceleration limit, drag
+    # tilt, command delay, odometry error, range noise, dropout, thin poles), drawn per
+    # episode. Its contents are recorded in the checkpoint. Empty: the scenarios as they are.
+    randomise: str = ""
     # Table II's ablations of the mission stage: False turns off the scenario's way-goal
     # targets (Sec. III.E: the policy sees only the final goal) or its R_cross (eq. 14). Neither
     # turns on what the scenario does not define.
@@ -135,3 +140,7 @@ PROGRESS = "progress.jsonl"  # one JSON line per log period: the training curve
 
 # Evaluation worlds are drawn from seeds no training run uses (training seeds stay below this).
 EVAL_SEED_BASE = 1_000_000
+# Of the evaluation seeds: models and settings are chosen on the validation seeds, which no
+# reported figure uses; the tables report the test seeds, which no choice used.
+VALIDATION_SEEDS = (100, 101, 102)
+TEST_SEEDS = (0, 1, 2)

@@ -41,6 +41,7 @@ from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
     compile_network,
     interruptible,
+    randomisation,
     set_threads,
     training_scenario,
 )
@@ -211,7 +212,7 @@ def imitate(
     def save() -> None:
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
-            "init": init_label, **outcomes["all"].summary()})
+            "randomise": randomisation(tcfg), "init": init_label, **outcomes["all"].summary()})
         with written_atomically(run / OPTIMIZER) as tmp:
             torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, tmp)
 

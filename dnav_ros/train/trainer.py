@@ -29,7 +29,7 @@ from skrl.resources.preprocessors.torch import RunningStandardScaler
 from skrl.resources.schedulers.torch import KLAdaptiveLR
 from skrl.trainers.torch import SequentialTrainer, SequentialTrainerCfg
 
-from dnav_ros.config import to_dict
+from dnav_ros.config import overlaid, to_dict
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
@@ -145,6 +145,7 @@ class DNavPPO(PPO):
             {
                 "step": self.start_step + self.done_steps,
                 "train": to_dict(self.tcfg),
+                "randomise": randomisation(self.tcfg),
                 "init": self.init_from,
                 **self.env.stats.summary(),
             },
@@ -183,18 +184,29 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
 
 
+def randomisation(tcfg: TrainConfig) -> dict:
+    """The SimConfig fields of the ``tcfg.randomise`` YAML file (none without one)."""
+    if not tcfg.randomise:
+        return {}
+    import yaml
+
+    return yaml.safe_load(Path(tcfg.randomise).read_text()) or {}
+
+
 def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
     """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario (or
     ``name``, one of a mixture's) as its YAML defines it -- ring_crossing's turns on the way-goal
     targets and R_cross (eq. 14), which ``tcfg.way_goal`` / ``tcfg.cross_reward`` may turn off
-    -- with roofs drawn with ``tcfg.ceiling_probability``."""
+    -- with roofs drawn with ``tcfg.ceiling_probability`` and the ranges of
+    ``tcfg.randomise`` laid over it."""
     sim = load_scenario(name or tcfg.scenario_name)
-    return replace(
+    sim = replace(
         sim,
         way_goal=sim.way_goal and tcfg.way_goal,
         reward=replace(sim.reward, crossing=sim.reward.crossing and tcfg.cross_reward),
         world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability),
     )
+    return overlaid(sim, randomisation(tcfg), where=tcfg.randomise)
 
 
 def build(

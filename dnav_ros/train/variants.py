@@ -87,7 +87,8 @@ def variant_model(models: Path, name: str) -> Path:
 
 def load_pipeline(path: str | Path = DEFAULT_PIPELINE) -> dict[str, TrainConfig]:
     """The pipeline file's stages as TrainConfigs (``imitate`` and ``mission``, each a mapping
-    of TrainConfig fields). A relative ``expert`` path is read from the pipeline's folder."""
+    of TrainConfig fields). A relative ``expert`` or ``randomise`` path is read from the
+    pipeline's folder."""
     import yaml
 
     path = Path(path)
@@ -99,8 +100,9 @@ def load_pipeline(path: str | Path = DEFAULT_PIPELINE) -> dict[str, TrainConfig]
     stages = {}
     for name, values in data.items():
         values = dict(values or {})
-        if values.get("expert") and not Path(values["expert"]).is_absolute():
-            values["expert"] = str(path.parent / values["expert"])
+        for key in ("expert", "randomise"):
+            if values.get(key) and not Path(values[key]).is_absolute():
+                values[key] = str(path.parent / values[key])
         stages[name] = from_dict(TrainConfig, values, where=f"{path}:{name}")
     return stages
 

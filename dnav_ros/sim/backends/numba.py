@@ -20,16 +20,16 @@ def _np(t: Tensor) -> np.ndarray:
     return t.detach().float().numpy()
 
 
-def vehicle_step(cfg: VehicleConfig, tau: Tensor, position: Tensor, velocity: Tensor,
-                 yaw: Tensor, command: Tensor, yaw_target: Tensor, dt: float
-                 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+def vehicle_step(cfg: VehicleConfig, tau: Tensor, max_accel: Tensor, drag: Tensor,
+                 position: Tensor, velocity: Tensor, yaw: Tensor, command: Tensor,
+                 yaw_target: Tensor, dt: float) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     # New tensors, as the torch path returns, because callers keep the previous ones (the
     # env's prev_accel is the last step's acceleration).
     position, velocity, yaw = position.clone(), velocity.clone(), yaw.clone()
     acceleration = torch.empty_like(velocity)
     rotation = torch.empty(*velocity.shape, 3)
-    vehicle.step(_np(command), _np(yaw_target), dt, cfg.max_speed, cfg.max_accel,
-                 cfg.max_yaw_rate, GRAVITY, tau.numpy(), position.numpy(), velocity.numpy(),
+    vehicle.step(_np(command), _np(yaw_target), dt, cfg.max_speed, cfg.max_yaw_rate, GRAVITY,
+                 tau.numpy(), _np(max_accel), _np(drag), position.numpy(), velocity.numpy(),
                  acceleration.numpy(), yaw.numpy(), rotation.numpy())
     return position, velocity, acceleration, yaw, rotation
 

@@ -205,7 +205,7 @@ def _cast_env(b, origins, rotations, dirs_body, order, arrays, counts, ceilings,
     for i in range(n_rays):
         ray_hit[i] = ray_t[i] < max_range
     _walk(order, ox, oy, oz, culled, ray_d, ray_t, ray_horiz, ray_sector, ray_hit)
-    _returns(dirs_body, ray_t, ray_hit, min_range, noise_std, dropout, key, b * n_rays,
+    _returns(dirs_body, ray_t, ray_hit, min_range, noise_std[b], dropout[b], key, b * n_rays,
              out_points[b], out_valid[b])
 
 
@@ -253,8 +253,8 @@ def cast_scans(
     ceilings: np.ndarray,
     min_range: float,
     max_range: float,
-    noise_std: float,
-    dropout: float,
+    noise_std: np.ndarray,
+    dropout: np.ndarray,
     key: np.uint64,
     n_sectors: int,
     out_points: np.ndarray,
@@ -266,10 +266,11 @@ def cast_scans(
     ray directions (body frame; one row per axis, the layout the ray loops vectorise over),
     cast in the sequence ``order`` [N] (any permutation gives the same output; see
     :func:`~dnav_ros.sim.lidar.ray_order`); ceilings [B] float64 is each env's roof height (inf:
-    none). A return needs min_range <= range < max_range; range noise is applied along the ray
-    (approximately Gaussian: a sum of three uniforms from one hash) and a return is dropped with
-    probability ``dropout``. out_points [B,N,3] float32
-    (zeros where invalid) and out_valid [B,N] bool are written for the scanned envs only.
+    none). A return needs min_range <= range < max_range; range noise of std ``noise_std[b]`` is
+    applied along the ray (approximately Gaussian: a sum of three uniforms from one hash) and a
+    return is dropped with probability ``dropout[b]`` (float64 [B] each: an episode's own).
+    out_points [B,N,3] float32 (zeros where invalid) and out_valid [B,N] bool are written for
+    the scanned envs only.
 
     Per env: obstacles within range are bucketed into azimuth sectors, each sector's list sorted
     by the obstacle's nearest possible horizontal distance, so a ray walks its sector front to

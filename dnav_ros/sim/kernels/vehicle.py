@@ -20,12 +20,12 @@ def _wrap(a):
 
 
 @nb.njit(**JIT)
-def step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, tau,
-                 position, velocity, acceleration, yaw, rotation):
+def step(command, yaw_target, dt, max_speed, max_yaw_rate, gravity, tau, max_accel, drag,
+         position, velocity, acceleration, yaw, rotation):
     """:meth:`~dnav_ros.sim.vehicle.Vehicle.step` on the CPU, float32 in place: one loop
     instead of ~55 tensor ops (the torch code is the reference and the CUDA path; the vehicle
     tests run on both, and agree to float32 rounding)."""
-    dt, vmax, amax = np.float32(dt), np.float32(max_speed), np.float32(max_accel)
+    dt, vmax = np.float32(dt), np.float32(max_speed)
     turn_max, g = np.float32(max_yaw_rate * dt), np.float32(gravity)
     for b in range(command.shape[0]):
         cx, cy, cz = command[b, 0], command[b, 1], command[b, 2]
@@ -33,6 +33,7 @@ def step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, t
         ax = (cx * k - velocity[b, 0]) / tau[b]
         ay = (cy * k - velocity[b, 1]) / tau[b]
         az = (cz * k - velocity[b, 2]) / tau[b]
+        amax = max_accel[b]
         k = amax / max(math.sqrt(ax * ax + ay * ay + az * az), amax)
         ax, ay, az = ax * k, ay * k, az * k
         acceleration[b, 0], acceleration[b, 1], acceleration[b, 2] = ax, ay, az
@@ -42,9 +43,11 @@ def step(command, yaw_target, dt, max_speed, max_accel, max_yaw_rate, gravity, t
         turn = min(max(_wrap(yaw_target[b] - yaw[b]), -turn_max), turn_max)
         psi = _wrap(yaw[b] + turn)
         yaw[b] = psi
-        # attitude(): thrust along a + g z_hat, R = R_z(yaw) R_y(pitch) R_x(roll).
+        # attitude(): thrust along a + drag v + g z_hat, R = R_z(yaw) R_y(pitch) R_x(roll).
         c, s = math.cos(psi), math.sin(psi)
-        a_fwd, a_left, up = c * ax + s * ay, c * ay - s * ax, g + az
+        tx = ax + drag[b] * velocity[b, 0]
+        ty = ay + drag[b] * velocity[b, 1]
+        a_fwd, a_left, up = c * tx + s * ty, c * ty - s * tx, g + az + drag[b] * velocity[b, 2]
         pitch = math.atan2(a_fwd, up)
         roll = math.atan2(-a_left, math.sqrt(a_fwd * a_fwd + up * up))
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
