@@ -1,24 +1,25 @@
 # The recipe of every trained row of docs/results.md. `dnav benchmark --train ROW` runs these
 # stages for the row's variant, each a `dnav train` run of these TrainConfig fields: the first
 # from a freshly initialised network, the mission stage from the first one's student. A
-# relative `expert` path is read from this file's folder. Changing what a stage learns here
+# relative `expert` or `randomise` path is read from this file's folder. Changing what a stage learns here
 # changes every row: the runs trained otherwise are refused until their folders are deleted.
 
-# Stage 1: DAgger from the privileged expert over the four Table I scenarios at once (64 envs
-# each), the expert flying a share of the episodes that decays to 0 over the first 300 k
-# labels. 12,000 steps x 256 envs = 3.07 M labels (45-50 min at 1,050-1,170 labels/s on
-# one thread, two jobs at a time).
+# Stage 1: DAgger from the privileged expert over the four Table I scenarios and projectile at
+# once (64 envs each), each training episode's vehicle, sensor and odometry error drawn from
+# randomise.yaml, the expert flying a share of the episodes that decays to 0 over the first
+# 300 k labels. 12,000 steps x 320 envs = 3.84 M labels.
 imitate:
   stage: imitate
-  scenario: dense_static,simple_dynamic,medium_dynamic,complex_dynamic
-  envs: 256
+  scenario: dense_static,simple_dynamic,medium_dynamic,complex_dynamic,projectile
+  envs: 320
   timesteps: 12000
   seed: 7
   threads: 1
   dagger_beta_labels: 300000
   dagger_updates_per_label: 2.0
   dagger_learning_rate: 2.0e-4
-  expert: expert_observable.yaml
+  expert: expert_teacher.yaml
+  randomise: randomise.yaml
   dagger_near_weight: 4.0
   dagger_near_distance: 1.5
 

@@ -61,7 +61,11 @@ class ExpertConfig:
     # The route around static clutter (expert/route.py): grid cell, how far from a static
     # footprint a cell counts as blocked (collision radius + a margin), and its crossing cost.
     route_cell: float = 0.4
-    route_inflation: float = 0.5
+    # 0.8 rather than 0.5 since the static obstacles took the public code's heights (55 % as
+    # tall as the volume, none to climb over within the altitude band): the route then prefers
+    # wider gaps, and the planner stalls less behind clusters (validation seed, 50 episodes:
+    # dense_static 0.78 -> 0.94, medium_dynamic 0.88 -> 0.92).
+    route_inflation: float = 0.8
     route_blocked_cost: float = 10.0
 
     def __post_init__(self) -> None:
