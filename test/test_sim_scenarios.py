@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -197,3 +199,35 @@ def test_altitude_term_penalises_leaving_the_band() -> None:
     start, goal = env.world.start[:, 2], env.world.goal[:, 2]
     expected = np.stack((np.minimum(start, goal) - 0.2, np.maximum(start, goal) + 0.2), 1)
     np.testing.assert_allclose(env.altitude_band.numpy(), expected, atol=1e-5)
+
+
+def test_training_lays_the_randomisation_over_every_scenario_and_records_it(tmp_path) -> None:
+    """TrainConfig.randomise's ranges replace the scenario's own (the rest of the scenario
+    untouched), an unknown key is refused, and a DAgger run records what it drew from."""
+    from dnav_ros.config import ConfigError
+    from dnav_ros.policy.export import load_checkpoint
+    from dnav_ros.train.config import TrainConfig
+    from dnav_ros.train.dagger import imitate
+    from dnav_ros.train.trainer import training_scenario
+
+    shipped = Path(__file__).resolve().parents[1] / "config" / "randomise.yaml"
+    tcfg = TrainConfig(stage="imitate", scenario="projectile", randomise=str(shipped))
+    sim, plain = training_scenario(tcfg), training_scenario(replace(tcfg, randomise=""))
+    assert sim.vehicle.max_accel == (2.5, 8.0) and sim.vehicle.command_delay == (0, 3)
+    assert sim.lidar.dropout == (0.0, 0.5) and sim.vehicle.odometry.drift_rms == (0.0, 0.3)
+    assert sim.world.n_poles == 20 and sim.world.n_balls == plain.world.n_balls == 2
+    assert replace(sim, vehicle=plain.vehicle, lidar=plain.lidar,
+                   world=replace(sim.world, n_poles=0)) == plain
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("vehicle:\n  max_acel: [1, 2]\n")
+    with pytest.raises(ConfigError, match="max_acel"):
+        training_scenario(replace(tcfg, randomise=str(bad)))
+    small = tmp_path / "small.yaml"
+    small.write_text("vehicle:\n  command_delay: [1, 2]\nlidar:\n  dropout: [0.1, 0.2]\n")
+    run = replace(tcfg, envs=4, timesteps=4, rollouts=4, dagger_buffer=64, dagger_batch=16,
+                  log_seconds=0.0, compile=False, randomise=str(small))
+    imitate(run, tmp_path / "run")
+    extra = load_checkpoint(tmp_path / "run" / "checkpoint.pt")[3]
+    assert extra["randomise"] == {"vehicle": {"command_delay": [1, 2]},
+                                  "lidar": {"dropout": [0.1, 0.2]}}
+    assert extra["train"]["randomise"] == str(small)

@@ -78,6 +78,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("--horizon", type=int, default=0, help="steps, 0: the scenario's")
     d.add_argument("--timeout", type=float, default=600.0, help="s of wall time at most")
     d.add_argument("--bag", default=None, help="also record the flight to this rosbag2 folder")
+    d.add_argument("--real-time", action="store_true",
+                   help="the simulator on the wall clock instead of lock-step with the navigator")
+    d.add_argument("--layout", default="xyz", help="cloud layout: xyz, livox, fastlio")
     d.set_defaults(func=_demo_flight)
 
 
@@ -139,6 +142,6 @@ def _demo_flight(args: argparse.Namespace) -> int:
     from dnav_ros.nodes.demo_flight import demo_flight
 
     result = demo_flight(args.scenario, args.seed, args.model, args.out, args.horizon,
-                         args.timeout, args.bag)
+                         args.timeout, args.bag, args.real_time, args.layout)
     print(json.dumps(result))
     return 0 if result.get("outcome") else 1

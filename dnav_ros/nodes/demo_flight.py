@@ -1,8 +1,9 @@
 """``dnav demo-flight``: sim_bridge and navigator as two processes over DDS fly one episode.
 
-Lock-step, so the flight is the same on a fast or a loaded machine; this process listens to
-the navigator's ``~/status`` for timings and the bridge's ``~/episode`` for the outcome, then
-draws the top-down trajectory from the bridge's ``trajectory_out`` file.
+Lock-step by default, so the flight is the same on a fast or a loaded machine (``real_time``:
+the simulator runs on the wall clock and the navigator keeps up or not, as on a vehicle); this
+process listens to the navigator's ``~/status`` for timings and the bridge's ``~/episode`` for
+the outcome, then draws the top-down trajectory from the bridge's ``trajectory_out`` file.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ RECORDED_TOPICS = ("/cloud", "/odom", "/goal", "/waypoints", "/cmd_vel", "/clock
 
 
 def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: int,
-                timeout: float, bag: str | None = None) -> dict:
+                timeout: float, bag: str | None = None, real_time: bool = False,
+                layout: str = "xyz") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -61,7 +63,8 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
                                      *topics, "-o", bag, "--discovery-timeout", "60"], env=env)
     bridge = subprocess.Popen(node_command(
         "sim_bridge", f"scenario:={scenario}", f"seed:={seed}", f"horizon:={horizon}",
-        "lock_step:=true", "episodes:=1", f"trajectory_out:={traj_file}",
+        f"lock_step:={str(not real_time).lower()}", f"layout:={layout}", "episodes:=1",
+        f"trajectory_out:={traj_file}",
         f"min_subscribers:={2 if bag else 1}"), env=env)
     context = rclpy.Context()
     rclpy.init(args=[], context=context)

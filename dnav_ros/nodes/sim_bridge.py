@@ -180,7 +180,7 @@ class SimBridgeNode(Node):
         v, cfg = self.env.vehicle, self.cfg
         self.odom_pub.publish(odometry(seconds_stamp(self.sim_time), cfg.odom_frame,
                                        cfg.body_frame, v.odom_position[0].numpy(),
-                                       v.rotation[0].numpy()))
+                                       v.odom_rotation[0].numpy()))
 
     def _publish_targets(self) -> None:
         """The final goal, or (way-goal scenarios) the waypoints then the goal; re-sent every
