@@ -11,8 +11,10 @@ from dnav_ros.eval.benchmark import (
     NOTES,
     Row,
     protocol,
+    row_scenario,
     run_benchmark,
     run_row,
+    scenario_fingerprint,
     write_markdown,
 )
 from dnav_ros.eval.evaluate import evaluate, scenario_for_eval
@@ -106,10 +108,13 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
     """The tables are rebuilt from the recorded measurements: every row of the protocol
     appears; a figure counts only for the model file that flies the row now (or, for a
     variant trained elsewhere, the latest recorded)."""
-    def measured(label, scenario, model, sr, sha=None):
+    rows = {row.label: row for row in protocol() if row.table == "II"}
+
+    def measured(label, scenario, model, sr, sha=None, definition=None):
         stat = {"mean": sr, "std": 0.0}
         return {"table": "II", "label": label, "scenario": scenario, "model": model,
                 "model_sha256": sha, "status": "measured", "episodes": 100, "seeds": [0],
+                "scenario_sha256": definition or scenario_fingerprint(row_scenario(rows[label])),
                 "success": stat, "collision": stat, "crossed": stat, "mean_speed": stat}
 
     mission = model_fingerprint(resolve_model("builtin:dnav_mission"))
@@ -129,6 +134,9 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
         # A later measurement of an earlier file of the same name: not this model's figure.
         measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.9,
                  "0123456789abcdef"),
+        # The same model in an earlier definition of the scenario: not today's figure.
+        measured("D-Nav mission model (shipped)", "ring_crossing", "builtin:dnav_mission", 0.8,
+                 mission, definition="00000000feedbeef"),
     )) + "\n")
     results = run_benchmark([], episodes=1, seeds=[0], out=out, models=models)
     assert len(results) == len(protocol())
@@ -140,3 +148,4 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
     text = out.read_text()
     assert "| + Way-goal | ring_crossing | — | *not trained yet* |" in text
     assert "0.68" not in text and "0.90" not in text and f"*{NOT_MEASURED}*" in text
+    assert "0.80" not in text

@@ -9,12 +9,14 @@ trained is printed as such, never filled in. The shipped models are package mode
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from dnav_ros.config import to_dict
 from dnav_ros.eval.baselines import make_baseline
 from dnav_ros.eval.evaluate import (
     Controller,
@@ -26,6 +28,7 @@ from dnav_ros.eval.evaluate import (
 from dnav_ros.eval.plots import table_figure
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.export import load_policy, model_fingerprint, resolve_model
+from dnav_ros.sim.config import SimConfig
 from dnav_ros.train.variants import DEFAULT_MODELS, variant_model
 
 SCENARIOS = ("dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic")
@@ -151,6 +154,21 @@ def controller_for(
     return model_controller(policy.module), policy.perception
 
 
+def row_scenario(row: Row) -> SimConfig:
+    """The simulator configuration the row is flown in."""
+    sim = scenario_for_eval(row.scenario, row.odom_noise, row.range_noise, row.odom_white_noise)
+    if row.way_goal is not None:
+        sim = dataclasses.replace(sim, way_goal=row.way_goal)
+    return sim
+
+
+def scenario_fingerprint(sim: SimConfig) -> str:
+    """The first 16 hex digits of the SHA-256 of every value of the scenario: which definition
+    a result was measured in, so that one measured before a scenario changed is not shown."""
+    text = json.dumps(to_dict(sim), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def run_row(row: Row, episodes: int, seeds: list[int],
             log: Callable[[str], None] = print, models: Path = DEFAULT_MODELS) -> dict:
     made = controller_for(row, models)
@@ -162,9 +180,8 @@ def run_row(row: Row, episodes: int, seeds: list[int],
     if path is not None:
         result["model_sha256"] = model_fingerprint(path)
     controller, pcfg = made
-    sim = scenario_for_eval(row.scenario, row.odom_noise, row.range_noise, row.odom_white_noise)
-    if row.way_goal is not None:
-        sim = dataclasses.replace(sim, way_goal=row.way_goal)
+    sim = row_scenario(row)
+    result["scenario_sha256"] = scenario_fingerprint(sim)
     if sim.vehicle.max_speed != pcfg.max_speed:
         raise ValueError(f"{row.label}: model max_speed {pcfg.max_speed} != scenario's")
     per_seed = []
@@ -247,9 +264,10 @@ def run_benchmark(
     """Measure ``rows``, append each measurement to ``out``'s .jsonl, and rewrite ``out`` with
     every row of the protocol from what is recorded there (the latest measurement of each row
     wins), so that the protocol can be run in pieces, in parallel processes. A measurement
-    counts only while its row is flown by the same model file (its spec and fingerprint): a
-    retrained or replaced model's rows read *not measured yet* until they are measured again.
-    A variant whose model is not in ``models`` (a clone without the results artefacts) keeps
+    counts only while its row is flown by the same model file (its spec and fingerprint) in the
+    same scenario definition (:func:`scenario_fingerprint`): a retrained or replaced model's
+    rows, and every row of a changed scenario, read *not measured yet* until they are measured
+    again. A variant whose model is not in ``models`` (a clone without the results artefacts) keeps
     its latest recorded figures, or reads *not trained yet*."""
     jsonl = out.with_suffix(".jsonl")
     jsonl.parent.mkdir(parents=True, exist_ok=True)
@@ -262,11 +280,13 @@ def run_benchmark(
     for line in jsonl.read_text().splitlines() if jsonl.exists() else []:
         result = json.loads(line)
         if result["status"] == "measured":
-            key = (result["table"], result["label"], result["scenario"], result["model"])
+            key = (result["table"], result["label"], result["scenario"], result["model"],
+                   result.get("scenario_sha256"))
             recorded[key] = recorded[(*key, result.get("model_sha256"))] = result
     results = []
     for row in protocol():
-        key = (row.table, row.label, row.scenario, row.spec)
+        key = (row.table, row.label, row.scenario, row.spec,
+               scenario_fingerprint(row_scenario(row)))
         path = model_file(row, models)
         missing = path is not None and not path.exists()
         if missing:
