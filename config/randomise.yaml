@@ -8,8 +8,8 @@ vehicle:
   tau_min: 0.2
   tau_max: 0.8
   max_accel: [2.5, 8.0]
-  # Scan to command: 0-150 ms (the scan's own assembly, the pipeline, the link).
-  command_delay: [0, 3]
+  # Scan to command: 0-100 ms (the pipeline and the link; a Jetson NX tick takes ~40 ms).
+  command_delay: [0, 2]
   # Cruise tilt against drag: up to 0.6/s, about 10 deg at 3 m/s.
   drag: [0.0, 0.6]
   # LIO-like odometry error: a drift of up to 0.3 m RMS with up to 2 deg of yaw drift.
@@ -19,8 +19,8 @@ vehicle:
     jitter_std: 0.005
 lidar:
   range_noise_std: [0.02, 0.3]
-  # Up to half the returns lost: fewer points per scan (sensor rate, driver, dark surfaces).
-  dropout: [0.0, 0.5]
+  # Up to 40 % of the returns lost: fewer points per scan (sensor rate, driver, dark surfaces).
+  dropout: [0.0, 0.4]
 world:
   # Thin poles (0.1-0.2 m radius trunks and posts) among the scenario's own obstacles.
   n_poles: 20

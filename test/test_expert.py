@@ -258,3 +258,29 @@ def test_clear_below_keeps_air_under_the_path() -> None:
         assert (expert.score(env, straight)[1][0] > 0.0) == collides
     with pytest.raises(ValueError):
         ExpertConfig(clear_below=-0.5)
+
+
+def test_the_rollouts_fly_the_commands_still_in_the_delay_line_first() -> None:
+    """A vehicle with a 3-tick command delay that has just sent 3 m/s toward a wall 1.2 m ahead
+    flies those commands for 0.15 s whatever it sends now: braking from hover is free for a
+    vehicle without the delay, colliding for one with it (the rollout starts where the delay
+    line leaves it)."""
+    hover = np.zeros((1, 3))
+    worst = {}
+    for delay in (0, 3):
+        cfg = SimConfig(name="hand", world=WorldConfig(n_static=2),
+                        vehicle=dataclasses.replace(SimConfig().vehicle,
+                                                    command_delay=(delay, delay), tau_min=0.2,
+                                                    tau_max=0.2))
+        env = NavEnv(cfg, batch_size=1, seed=0, device="cpu")
+        env.reset()
+        env.world.boxes[..., 0:2] = FAR
+        env.world.cylinders[..., 0:2] = FAR
+        env.world.boxes[0, 0] = (8.0, 20.0, 3.0, 0.3, 6.0, 3.0, 1.0, 0.0)
+        place(env, (6.5, 20.0, 1.5), (35.0, 20.0, 1.5))
+        env.vehicle.velocity[0] = torch.tensor([2.5, 0.0, 0.0])
+        env.vehicle.sent[:] = torch.tensor([3.0, 0.0, 0.0])  # what it sent the last ticks
+        expert = Expert()
+        expert.plan(env)
+        worst[delay] = expert.score(env, hover)[1][0]
+    assert worst[0] <= 0.0 < worst[3]

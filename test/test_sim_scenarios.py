@@ -213,8 +213,8 @@ def test_training_lays_the_randomisation_over_every_scenario_and_records_it(tmp_
     shipped = Path(__file__).resolve().parents[1] / "config" / "randomise.yaml"
     tcfg = TrainConfig(stage="imitate", scenario="projectile", randomise=str(shipped))
     sim, plain = training_scenario(tcfg), training_scenario(replace(tcfg, randomise=""))
-    assert sim.vehicle.max_accel == (2.5, 8.0) and sim.vehicle.command_delay == (0, 3)
-    assert sim.lidar.dropout == (0.0, 0.5) and sim.vehicle.odometry.drift_rms == (0.0, 0.3)
+    assert sim.vehicle.max_accel == (2.5, 8.0) and sim.vehicle.command_delay == (0, 2)
+    assert sim.lidar.dropout == (0.0, 0.4) and sim.vehicle.odometry.drift_rms == (0.0, 0.3)
     assert sim.world.n_poles == 20 and sim.world.n_balls == plain.world.n_balls == 2
     assert replace(sim, vehicle=plain.vehicle, lidar=plain.lidar,
                    world=replace(sim.world, n_poles=0)) == plain

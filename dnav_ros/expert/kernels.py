@@ -10,13 +10,15 @@ One call plans every env of a batch (a chunk of envs per numba thread). For each
    (constant velocity, constant rate), shared by all candidates.
 3. *Rollouts*: each candidate velocity command is held for ``commit_s`` (by default the whole
    horizon; when shorter, a zero command brakes the vehicle for the rest, so that a free
-   candidate leaves a way to stop), flown through the vehicle's lag model (the same
-   semi-implicit Euler, speed and acceleration limits as the simulator's vehicle, at the
-   control dt) and checked every ``check_s``: the clearance is the least, over obstacles and
-   the flight volume's faces (floor, ceiling where there is one, the arena's walls and top), of
-   the signed distance (:func:`~dnav_ros.sim.kernels.geometry.sdf`) minus the required distance --
-   collision radius + margin, + margin_growth * t for moving obstacles -- taken at the vehicle
-   and, with ``clear_below``, that far under it (a column of clear air: see ExpertConfig).
+   candidate leaves a way to stop), after the commands still in the vehicle's delay line (a
+   vehicle with a command delay flies those first, whatever is chosen now), flown through the
+   vehicle's lag model (the same semi-implicit Euler, speed and acceleration limits as the
+   simulator's vehicle, at the control dt) and checked every ``check_s``: the clearance is the
+   least, over obstacles and the flight volume's faces (floor, ceiling where there is one, the
+   arena's walls and top), of the signed distance (:func:`~dnav_ros.sim.kernels.geometry.sdf`)
+   minus the required distance -- collision radius + margin, + margin_growth * t for moving
+   obstacles -- taken at the vehicle and, with ``clear_below``, that far under it (a column of
+   clear air: see ExpertConfig).
 4. *Score* (lower is better): time to go -- the first t_k within ``arrive`` of the target,
    else T + remaining distance at the horizon's end / v_max (ring waypoints add
    ``axis_weight`` x the distance off the ring's axis; horizontally the remaining distance is
@@ -132,13 +134,15 @@ def _predict(n, k_checks, check_s, growth, vis_kind, vis_rows, vis_motion, pred,
 
 
 @nb.njit(**JIT)
-def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, max_speed,
-             max_accel,
+def _rollout(ux, uy, uz, p0, v0, pending, n_pending, tau, dt, substeps, k_checks, commit,
+             check_s, max_speed, max_accel,
              target, axis, axis_weight, field, cell, n, vis_kind, vis_growth, pred, pred_xy,
              vis_rxy, size, ceiling, base, below, influence, arrive, barrier_weight, band_lo,
              band_hi, altitude_weight, give_up, bound):
     """(time to go, penalties, worst violation) of one command; the penalties are the
-    weighted clearance barrier and altitude terms, in seconds.
+    weighted clearance barrier and altitude terms, in seconds. The first ``n_pending`` ticks
+    fly the commands already sent and still in the vehicle's delay line (``pending``, in the
+    order they take effect), then the candidate.
 
     Stops early when ``give_up`` (a free candidate exists) and it collides (a positive
     violation), or once its cost can no longer beat ``bound`` (time to go is at least
@@ -149,11 +153,16 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
     vx, vy, vz = v0[0], v0[1], v0[2]
     top = min(ceiling, size[2])
     togo, barrier, altitude, worst = np.inf, 0.0, 0.0, -np.inf
+    tick = 0
     for k in range(k_checks):
         if k == commit:
             ux = uy = uz = 0.0  # then brake: a candidate must leave a way to stop
         for _ in range(substeps):
-            ax, ay, az = (ux - vx) / tau, (uy - vy) / tau, (uz - vz) / tau
+            cx, cy, cz = ux, uy, uz
+            if tick < n_pending:
+                cx, cy, cz = pending[tick, 0], pending[tick, 1], pending[tick, 2]
+            tick += 1
+            ax, ay, az = (cx - vx) / tau, (cy - vy) / tau, (cz - vz) / tau
             k_acc = max_accel / max(math.sqrt(ax * ax + ay * ay + az * az), max_accel)
             vx += ax * k_acc * dt
             vy += ay * k_acc * dt
@@ -201,8 +210,8 @@ def _rollout(ux, uy, uz, p0, v0, tau, dt, substeps, k_checks, commit, check_s, m
 
 
 @nb.njit(**JIT)
-def _plan_envs(lo, hi, positions, velocities, tau, max_accel, bands, targets, axes, active,
-               fields, cell, ceilings, previous,
+def _plan_envs(lo, hi, positions, velocities, pending, n_pending, tau, max_accel, bands,
+               targets, axes, active, fields, cell, ceilings, previous,
                boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box, mover_target,
                mover_speed, rot_rate, ball_velocity, size, speeds, grid_heading, grid_climb,
                grid_speed, dt, substeps, k_checks, commit, check_s, max_speed, radius, base,
@@ -271,7 +280,8 @@ def _plan_envs(lo, hi, positions, velocities, tau, max_accel, bands, targets, ax
             smooth = smooth_weight * change / max_speed
             bound = best_cost - smooth if have_free else np.inf
             togo, penalty, worst = _rollout(
-                ux, uy, uz, p0, v0, tau[b], dt, substeps, k_checks, commit, check_s, max_speed,
+                ux, uy, uz, p0, v0, pending[b], n_pending[b], tau[b], dt, substeps, k_checks,
+                commit, check_s, max_speed,
                 max_accel[b], target, axes[b], w_axis, fields[b, active[b]], cell, n, vis_kind,
                 vis_growth, pred, pred_xy, vis_rxy, size, ceilings[b], base, column, influence,
                 arrive, barrier_weight, bands[b, 0], bands[b, 1], altitude_weight, have_free,
@@ -290,8 +300,9 @@ def _plan_envs(lo, hi, positions, velocities, tau, max_accel, bands, targets, ax
 
 
 @nb.njit(parallel=True, **JIT)
-def _plan_parallel(chunks, positions, velocities, tau, max_accel, bands, targets, axes,
-                   active, fields, cell, ceilings, previous, boxes, cylinders, spheres,
+def _plan_parallel(chunks, positions, velocities, pending, n_pending, tau, max_accel, bands,
+                   targets, axes, active, fields, cell, ceilings, previous, boxes, cylinders,
+                   spheres,
                    capsules, lin_box, lin_cyl, rot_box, mover_target, mover_speed, rot_rate,
                    ball_velocity, size, speeds, grid_heading, grid_climb, grid_speed, dt,
                    substeps, k_checks, commit, check_s, max_speed, radius, base, below, growth,
@@ -299,10 +310,10 @@ def _plan_parallel(chunks, positions, velocities, tau, max_accel, bands, targets
                    axis_weight, forced, out_command, out_cost, out_worst):
     n = positions.shape[0]
     for c in nb.prange(chunks):
-        _plan_envs(c * n // chunks, (c + 1) * n // chunks, positions, velocities, tau,
-                   max_accel, bands, targets, axes, active, fields, cell, ceilings, previous,
-                   boxes, cylinders, spheres, capsules, lin_box, lin_cyl, rot_box,
-                   mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,
+        _plan_envs(c * n // chunks, (c + 1) * n // chunks, positions, velocities, pending,
+                   n_pending, tau, max_accel, bands, targets, axes, active, fields, cell,
+                   ceilings, previous, boxes, cylinders, spheres, capsules, lin_box, lin_cyl,
+                   rot_box, mover_target, mover_speed, rot_rate, ball_velocity, size, speeds,
                    grid_heading, grid_climb, grid_speed, dt, substeps, k_checks, commit,
                    check_s, max_speed, radius, base, below, growth, influence, arrive,
                    barrier_weight, altitude_weight, smooth_weight, axis_weight, forced,

@@ -21,6 +21,7 @@ from dnav_ros.expert.config import ExpertConfig
 from dnav_ros.perception import rotate_z, velocity_to_action
 from dnav_ros.perception.observation import Observation
 from dnav_ros.sim.env import NavEnv
+from dnav_ros.sim.vehicle import Vehicle
 
 
 class Expert:
@@ -94,7 +95,8 @@ class Expert:
         arrive = min(sim.success_radius, env.pcfg.waypoint_threshold)
         command, cost, worst = np.zeros((b, 3)), np.empty(b), np.empty(b)
         kernels.plan((
-            host_f64(vehicle.position), host_f64(vehicle.velocity), host_f64(vehicle.tau),
+            host_f64(vehicle.position), host_f64(vehicle.velocity), *in_flight(vehicle),
+            host_f64(vehicle.tau),
             host_f64(vehicle.max_accel), host_f64(env.altitude_band), host_f64(env.target),
             axes, active, self.fields, c.route_cell, world.ceiling,
             self.previous, world.boxes, world.cylinders, world.spheres, world.capsules,
@@ -149,6 +151,24 @@ class Expert:
             return self.act(env)
 
         return act
+
+
+def in_flight(vehicle: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """The commands each env's vehicle will still fly before a new one takes effect: [B,D,3]
+    world (true frame) velocities in the order they take effect, clamped to v_max as the
+    vehicle clamps them, and their count [B] (its command delay)."""
+    sent = vehicle.sent.detach().to("cpu", torch.float64)  # [D+1,B,3], newest first
+    delay = vehicle.delay.cpu().numpy()
+    b, slots = sent.shape[1], max(1, sent.shape[0] - 1)
+    pending = torch.zeros(b, slots, 3, dtype=torch.float64)
+    for k in range(sent.shape[0] - 1):
+        envs = np.flatnonzero(delay > k)
+        pending[envs, k] = sent[delay[envs] - 1 - k, envs]
+    yaw = -vehicle.yaw_drift[1].detach().to("cpu", torch.float64)
+    pending = rotate_z(pending, yaw)  # odometry frame -> true frame, as the vehicle flies them
+    speed = pending.norm(dim=-1, keepdim=True)
+    pending = pending * (vehicle.cfg.max_speed / speed.clamp_min(vehicle.cfg.max_speed))
+    return np.ascontiguousarray(pending.numpy()), delay.astype(np.int64)
 
 
 def host_f64(t: Tensor) -> np.ndarray:
