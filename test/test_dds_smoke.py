@@ -67,12 +67,22 @@ def test_pointcloud2_between_two_processes():
 
 def test_bench_node_times_the_navigator_against_its_echo_floor():
     """``dnav bench node`` in the same run: an echo node's round trip for the same cloud, then
-    the navigator's; what the navigator adds is their difference."""
+    the navigator's; what the navigator adds is their difference.
+
+    Only what holds under the other pytest worker's load is asserted. A cloud counts as missed
+    when its answer comes after the next cloud: at 20 Hz a loaded machine pushed answers past
+    the 50 ms period (p99 up to 56 ms, 3-4 missed), so the clouds come at 10 Hz, 100 ms apart
+    (p99 up to 87 ms under the same load, none missed). The echo's floor and the navigator's
+    latency are timed seconds apart, so a burst of load in the first phase can put the floor
+    above the latency (seen: 8.2 against 6.0 ms); instead the latency must contain the
+    navigator's own cloud-callback-to-cmd_vel time, which it reports for the same clouds."""
     from dnav_ros.nodes.bench import bench_node
 
-    report = bench_node(points=2000, seconds=2.0, warmup=1.0, rate=20.0, model=None,
+    report = bench_node(points=2000, seconds=3.5, warmup=1.0, rate=10.0, model=None,
                         layout="livox")
     assert report["clouds"] >= 30 and report["missed"] <= 2
-    assert 0.0 < report["floor_ms_median"] < report["latency_ms_median"]
+    # Timed from outside around the navigator's work: publish -> receipt spans callback -> cmd.
+    assert report["latency_ms_median"] > report["node_cloud_to_cmd_ms_median"] > 0.0
+    assert report["floor_ms_median"] > 0.0
     assert report["latency_over_floor_ms"] == pytest.approx(
         report["latency_ms_median"] - report["floor_ms_median"], abs=2e-3)
