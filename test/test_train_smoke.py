@@ -12,8 +12,10 @@ from dnav_ros.policy import load_checkpoint, load_policy
 from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig
 from dnav_ros.train.layout import ObservationLayout
 from dnav_ros.train.trainer import (
+    COMPILE_CHOICE,
     build,
     compile_network,
+    time_update,
     train,
     training_scenario,
 )
@@ -248,7 +250,8 @@ def test_critic_warmup_moves_only_the_critic_then_everything(tmp_path):
     """A warm start from DAgger: the first updates train the critic head on frozen features,
     the actor untouched and the learning rate held; after the warm-up all of it learns."""
     init = tmp_path / "init.pt"
-    agent, _, _, pcfg, ncfg = build(TrainConfig(scenario="empty", envs=4), tmp_path / "build")
+    agent, _, _, pcfg, ncfg = build(TrainConfig(scenario="empty", envs=4, compile=False),
+                                    tmp_path / "build")
     from dnav_ros.policy.export import save_checkpoint
 
     network = agent.policy.network
@@ -297,7 +300,10 @@ def test_the_compiled_network_computes_what_the_eager_one_does(monkeypatch, caps
     torch.manual_seed(0)
     eager = DNavNetwork(pcfg, NetworkConfig())
     compiled = copy.deepcopy(eager)
-    assert compile_network(compiled, True) and not compile_network(eager, False)
+    # The check's timings injected (compiled faster), so the compilation below is this test's.
+    faster = compile_network(compiled, True, inputs,
+                             timer=lambda module, _inputs: 1.0 if module is compiled else 0.5)
+    assert faster.compiled and not compile_network(eager, False, inputs).compiled
     grads = []
     for network in (eager, compiled):
         mean, value = network(*inputs)
@@ -313,5 +319,63 @@ def test_the_compiled_network_computes_what_the_eager_one_does(monkeypatch, caps
     for name, grad in grads[0].items():
         torch.testing.assert_close(grads[1][name], grad, rtol=1e-3, atol=1e-5)
     monkeypatch.setattr(shutil, "which", lambda _name: None)
-    assert not compile_network(DNavNetwork(pcfg, NetworkConfig()), True)
+    assert not compile_network(DNavNetwork(pcfg, NetworkConfig()), True, inputs).compiled
     assert "no C++ compiler" in capsys.readouterr().out
+
+
+class _Tiny(torch.nn.Module):
+    """Two outputs like DNavNetwork's; records whether dynamo traced each call."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.layer = torch.nn.Linear(4, 2)
+        self.traced: list[bool] = []
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self.traced.append(torch.compiler.is_compiling())
+        y = self.layer(x)
+        return y.tanh(), y
+
+
+@pytest.mark.parametrize("eager_s, compiled_s, kept", [
+    (1.0, 2.0, False),  # compiled slower: eager
+    (1.0, 0.97, False),  # within COMPILE_MARGIN: eager
+    (1.0, 0.5, True),  # clearly faster: compiled
+])
+def test_compilation_is_kept_only_when_it_times_faster(tmp_path, capsys, eager_s, compiled_s,
+                                                       kept):
+    """TrainConfig.compile: the start-up check times the update both ways (timings injected;
+    the compiled path is never run here) and keeps the faster, logged in one line and recorded
+    in the run directory."""
+    network, inputs = _Tiny(), (torch.ones(8, 4),)
+    choice = compile_network(network, True, inputs, record=tmp_path / "run" / COMPILE_CHOICE,
+                             timer=lambda module, _x: eager_s if module is network else compiled_s)
+    assert choice.compiled is kept
+    assert (choice.eager_ms, choice.compiled_ms) == pytest.approx((1e3 * eager_s, 1e3 * compiled_s))
+    log = [line for line in capsys.readouterr().out.splitlines() if "torch.compile" in line]
+    assert len(log) == 1 and f"{'compiled' if kept else 'eager'} network kept" in log[0]
+    assert json.loads((tmp_path / "run" / COMPILE_CHOICE).read_text())["compiled"] is kept
+    assert list(network.state_dict()) == ["layer.weight", "layer.bias"]  # checkpoints unchanged
+    if not kept:  # nothing left compiling: the network's calls are plain eager ones
+        network(*inputs)
+        assert network.traced == [False]
+
+
+def test_the_compile_check_leaves_no_gradients_and_falls_back_on_failure(capsys):
+    """The check's forward+backward passes (real ones for eager) leave no gradient behind for
+    the first optimizer step; a compilation that raises keeps the network eager."""
+    network, inputs = _Tiny(), (torch.ones(8, 4),)
+
+    def timer(module: torch.nn.Module, x: tuple[torch.Tensor, ...]) -> float:
+        if module is not network:
+            raise RuntimeError("inductor failed\ndetails")
+        return time_update(module, x)
+
+    choice = compile_network(network, True, inputs, timer=timer)
+    assert not choice.compiled and choice.why == "compilation failed: RuntimeError inductor failed"
+    assert all(p.grad is None for p in network.parameters())
+    assert "eager network kept, compilation failed" in capsys.readouterr().out
+    assert time_update(network, inputs) > 0 and network.layer.weight.grad is not None
+    assert network.traced == [False, False]
+    assert not compile_network(network, False, inputs).compiled  # --no-compile: no check
+    assert capsys.readouterr().out == ""

@@ -1,10 +1,14 @@
-"""``dnav bench train``: env-steps/s of the two learners and where their time goes."""
+"""``dnav bench train``: env-steps/s of the two learners, where their time goes, and what the
+first update costs beside the steady state (a cold ``torch.compile`` lands there)."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import itertools
 import json
 import os
+import statistics
 import tempfile
 from pathlib import Path
 
@@ -13,10 +17,13 @@ import torch
 from dnav_ros.train.config import PROGRESS, TrainConfig
 
 
-def _rate(run: Path, envs: int, warmup_steps: int) -> tuple[float, dict[str, float]]:
-    """env-steps/s and the split (each part's share of the wall time) after the first
-    ``warmup_steps`` (kernel compilation, first allocations), from the run's per-step progress
-    lines."""
+def _learner(run: Path, envs: int, warmup_steps: int) -> dict:
+    """A run's figures from its per-step progress lines (``log_seconds`` 0): env-steps/s and the
+    split (each part's share of the wall time) after the first ``warmup_steps`` (compilation,
+    first allocations); the median steady-state update, and the first one with the start-up
+    compile check added (both pay the compilation); the check's choice and timings."""
+    from dnav_ros.train.trainer import COMPILE_CHOICE
+
     lines = [json.loads(x) for x in (run / PROGRESS).read_text().splitlines()]
     first = next(x for x in lines if x["step"] >= warmup_steps)
     last = lines[-1]
@@ -24,14 +31,29 @@ def _rate(run: Path, envs: int, warmup_steps: int) -> tuple[float, dict[str, flo
     wall = last["elapsed_s"] - first["elapsed_s"]
     split = {part: (s - first["split_s"].get(part, 0.0)) / wall
              for part, s in last["split_s"].items()}
-    return steps / wall, split
+    # One line a step, so each rise of the cumulative update time is one update.
+    totals = [0.0] + [x["split_s"].get("update", 0.0) for x in lines]
+    updates = [b - a for a, b in itertools.pairwise(totals) if b > a]
+    choice = json.loads((run / COMPILE_CHOICE).read_text())
+    return {
+        "env_steps_per_s": round(steps / wall, 1),
+        "split": {k: round(v, 3) for k, v in split.items()},  # s per wall s
+        "update_s": round(statistics.median(updates[1:]), 3) if len(updates) > 1 else None,
+        "first_update_s": round(choice["check_s"] + updates[0], 3),
+        # The first rollout whole, check included: the no-grad graph of the rollout's
+        # inference compiles there too when the compiled network was kept.
+        "first_rollout_s": round(choice["check_s"] + first["elapsed_s"], 3),
+        "compile": choice,
+    }
 
 
 def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int,
                 compile: bool = True) -> dict:
     """A short PPO run (stage base, the paper's PPO settings) and a short DAgger run at
-    ``envs``, each timed over ``rollouts`` rollouts after a first, untimed one (which also
-    compiles the network when ``compile``, TrainConfig.compile)."""
+    ``envs``, each timed over ``rollouts`` rollouts after a first, untimed one. With
+    ``compile`` each learner first checks whether ``torch.compile`` makes its update faster
+    (TrainConfig.compile); ``*_first_update_s`` is that check plus the first update, apart from
+    the steady-state ``*_update_s`` and ``*_env_steps_per_s``."""
     from dnav_ros.train.dagger import imitate
     from dnav_ros.train.trainer import train
 
@@ -42,15 +64,12 @@ def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int,
     report: dict = {"bench": "train", "envs": envs, "rollouts_timed": rollouts}
     with tempfile.TemporaryDirectory() as tmp:
         ppo = dataclasses.replace(base, sim_workers=sim_workers)
-        train(ppo, Path(tmp) / "ppo", device="cpu")
-        rate, split = _rate(Path(tmp) / "ppo", envs, ppo.rollouts)
-        report["ppo_env_steps_per_s"] = round(rate, 1)
-        report["ppo_split"] = {k: round(v, 3) for k, v in split.items()}  # s per wall s
         dagger = dataclasses.replace(base, stage="imitate", dagger_buffer=100_000)
-        imitate(dagger, Path(tmp) / "dagger")
-        rate, split = _rate(Path(tmp) / "dagger", envs, dagger.rollouts)
-        report["dagger_env_steps_per_s"] = round(rate, 1)
-        report["dagger_split"] = {k: round(v, 3) for k, v in split.items()}
+        for name, tcfg, learn in (("ppo", ppo, functools.partial(train, device="cpu")),
+                                  ("dagger", dagger, imitate)):
+            learn(tcfg, Path(tmp) / name)
+            figures = _learner(Path(tmp) / name, envs, tcfg.rollouts)
+            report.update({f"{name}_{key}": value for key, value in figures.items()})
     report.update(sim_workers=sim_workers, threads=threads, compile=compile,
                   torch_threads=torch.get_num_threads(), load_avg_1m=round(os.getloadavg()[0], 2))
     return report

@@ -11,13 +11,15 @@ from dnav_ros.train.config import STAGES, TrainConfig
 
 
 def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAction) -> None:
-    b = bench_sub.add_parser("train", help="PPO and DAgger env-steps/s and their time split")
+    b = bench_sub.add_parser("train", help="PPO and DAgger env-steps/s, their time split, and "
+                             "the first update apart from the steady state")
     b.add_argument("--envs", type=int, default=256)
     b.add_argument("--rollouts", type=int, default=2, help="timed rollouts of 32 steps each")
     b.add_argument("--sim-workers", type=int, default=2, help="PPO's simulator processes")
     b.add_argument("--threads", type=int, default=2, help="torch/numba threads")
     b.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="torch.compile the network, as training does (TrainConfig.compile)")
+                   help="check torch.compile against eager and keep the faster, as training "
+                   "does (TrainConfig.compile)")
     b.add_argument("--json", action="store_true", help="print one JSON line")
     b.set_defaults(func=_bench)
     p = sub.add_parser(

@@ -96,8 +96,13 @@ class TrainConfig:
     dagger_near_weight: float = 0.0
     dagger_near_distance: float = 1.5
     # torch.compile the network for the learner's forward and backward passes (PPO and DAgger;
-    # the exported policy is unaffected): PPO 1.25-1.4x faster on this CPU after a first
-    # compilation of ~30 s (docs/expert.md). Without a C++ compiler it stays eager.
+    # the exported policy is unaffected) only if it proves faster: at start each learner times
+    # one minibatch's forward+backward compiled and eager and keeps compiled only when it is
+    # more than 5 % faster (one log line; compile.json in the run). Not assumed, because here
+    # it often buys nothing for a high price: a fresh machine's first compilation (empty
+    # inductor cache) takes 40-70 s on this shared 2-core machine (27-31 s quieter; 4-6 s cached),
+    # and compiled ran 0-16 % slower at 2 threads under a neighbour's load, 0-14 % faster at
+    # 1 thread (docs/performance.md). Without a C++ compiler it stays eager.
     compile: bool = True
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line

@@ -39,6 +39,7 @@ from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig
 from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
+    COMPILE_CHOICE,
     compile_network,
     interruptible,
     randomisation,
@@ -181,7 +182,13 @@ def imitate(
     pcfg = pcfg or training_scenario(tcfg, names[0]).perception()
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
-    compile_network(network, tcfg.compile)
+    # Timed on a synthetic minibatch as LabelBuffer.sample returns it (float32, a bool mask),
+    # drawn from its own generator so the run's random stream is untouched.
+    shapes, draw = observation_shapes(pcfg), torch.Generator().manual_seed(0)
+    depth, points, mask, state = (torch.rand(tcfg.dagger_batch, *getattr(shapes, name),
+                                             generator=draw) for name in INPUTS)
+    compile_network(network, tcfg.compile, (depth, points, mask < 0.5, state),
+                    record=run / COMPILE_CHOICE)
     optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
     # samples: trained so far; owed: samples still to train for the labels collected (each
     # label adds dagger_updates_per_label), so a resume with another ratio applies it from then.

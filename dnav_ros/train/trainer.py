@@ -14,10 +14,11 @@ import math
 import os
 import shutil
 import signal
+import statistics
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import replace
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -28,6 +29,7 @@ from skrl.memories.torch import RandomMemory
 from skrl.resources.preprocessors.torch import RunningStandardScaler
 from skrl.resources.schedulers.torch import KLAdaptiveLR
 from skrl.trainers.torch import SequentialTrainer, SequentialTrainerCfg
+from torch import Tensor, nn
 
 from dnav_ros.config import overlaid, to_dict
 from dnav_ros.perception.config import PerceptionConfig
@@ -163,18 +165,96 @@ def set_threads(threads: int) -> None:
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
-def compile_network(network: DNavNetwork, enabled: bool) -> bool:
-    """``torch.compile`` the network's forward in place (its state_dict keeps its keys, so
-    checkpoints are unchanged); returns whether it did. Inductor's CPU code is C++: without a
-    compiler on the PATH the network stays eager, and says so."""
+# The run directory's record of compile_network's choice and timings (dnav bench train reads it).
+COMPILE_CHOICE = "compile.json"
+# Compiled must beat eager by this fraction to be kept: within it the two are the same on a
+# shared machine's timings, and eager then has nothing more to compile (the no-grad inference
+# graph) and slowed down less under a neighbour's load (docs/performance.md).
+COMPILE_MARGIN = 0.05
+
+
+@dataclass(frozen=True)
+class CompileChoice:
+    """What :func:`compile_network` chose, why, and what its start-up check measured: the
+    median forward+backward of one learner minibatch each way, and the check's wall time (the
+    compilation included)."""
+
+    compiled: bool
+    why: str
+    eager_ms: float | None = None
+    compiled_ms: float | None = None
+    check_s: float = 0.0
+
+
+UpdateTimer = Callable[[nn.Module, Sequence[Tensor]], float]
+
+
+def time_update(module: nn.Module, inputs: Sequence[Tensor]) -> float:
+    """Seconds of one forward and backward pass of ``module`` on ``inputs`` (the part of a
+    learner update that compilation changes; the loss and optimizer step are the same either
+    way). Leaves its gradients in the parameters."""
+    start = time.perf_counter()
+    outputs = module(*inputs)
+    sum(out.sum() for out in outputs).backward()
+    if outputs[0].is_cuda:  # kernels run asynchronously there
+        torch.cuda.synchronize()
+    return time.perf_counter() - start
+
+
+def compile_network(network: DNavNetwork, enabled: bool, inputs: Sequence[Tensor], *,
+                    repeats: int = 7, timer: UpdateTimer = time_update,
+                    record: Path | None = None) -> CompileChoice:
+    """``torch.compile`` the network's forward in place if that makes the learner's update
+    faster here, measured, not assumed: a fresh machine's compilation takes 30-70 s on two
+    shared cores, and compiled ran 0-16 % slower than eager at two threads under a neighbour's
+    load, 0-14 % faster at one (docs/performance.md). ``inputs``: a minibatch shaped,
+    strided and typed as the learner's, whose forward+backward is timed eager and compiled
+    (``timer``, alternating, ``repeats`` each after a warm-up); compiled is kept only when
+    faster by COMPILE_MARGIN. The state_dict keeps its keys either way (checkpoints are
+    unchanged) and the gradients are cleared. Inductor's CPU code is C++: without a compiler
+    on the PATH, or if compilation fails, the network stays eager. Logs the choice in one line
+    and writes it to ``record`` (JSON)."""
+    choice = _choose(network, enabled, inputs, repeats, timer)
+    for p in network.parameters():
+        p.grad = None
+    if choice.compiled:
+        network.compile(dynamic=False)  # reuses the check's compiled graph (same code, guards)
+    if enabled:
+        print(f"[dnav train] torch.compile: {'compiled' if choice.compiled else 'eager'} "
+              f"network kept, {choice.why}", flush=True)
+    if record is not None:
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps(asdict(choice)) + "\n")
+    return choice
+
+
+def _choose(network: DNavNetwork, enabled: bool, inputs: Sequence[Tensor], repeats: int,
+            timer: UpdateTimer) -> CompileChoice:
+    """The start-up check of :func:`compile_network`; leaves the network itself eager."""
     if not enabled:
-        return False
+        return CompileChoice(False, "off (--no-compile)")
     if not any(shutil.which(cc) for cc in (os.environ.get("CXX", "g++"), "c++")):
-        print("[dnav train] no C++ compiler found: the network runs eager (--no-compile)",
-              flush=True)
-        return False
-    network.compile(dynamic=False)
-    return True
+        return CompileChoice(False, "no C++ compiler found")
+    started = time.monotonic()
+    candidate = torch.compile(network, dynamic=False)  # a wrapper sharing the parameters
+    timer(network, inputs)  # first allocations
+    try:
+        timer(candidate, inputs)  # the compilation
+        eager, compiled = [], []
+        for _ in range(repeats):  # alternating, so that a change of load hits both alike
+            eager.append(timer(network, inputs))
+            compiled.append(timer(candidate, inputs))
+    except Exception as error:  # any inductor failure: eager still trains
+        first_line = (str(error).splitlines() or [""])[0][:200]
+        return CompileChoice(False, f"compilation failed: {type(error).__name__} {first_line}",
+                             check_s=round(time.monotonic() - started, 2))
+    eager_ms, compiled_ms = (round(1e3 * statistics.median(t), 2) for t in (eager, compiled))
+    faster = compiled_ms < (1.0 - COMPILE_MARGIN) * eager_ms
+    check_s = round(time.monotonic() - started, 2)
+    why = (f"an update's forward+backward {compiled_ms:.1f} ms compiled against {eager_ms:.1f} ms "
+           f"eager: {'' if faster else 'not '}more than {COMPILE_MARGIN:.0%} faster (check "
+           f"{check_s:.1f} s)")
+    return CompileChoice(faster, why, eager_ms, compiled_ms, check_s)
 
 
 def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
@@ -239,7 +319,12 @@ def build(
     )
     torch.manual_seed(seed)
     model = PolicyValueModel(env.observation_space, env.action_space, env.device, pcfg, ncfg)
-    compile_network(model.network, tcfg.compile)
+    # Timed on a synthetic minibatch of skrl's shape (rows of the flat observation, unpacked as
+    # the model does), drawn from its own generator so the run's random stream is untouched.
+    minibatch = torch.rand(tcfg.envs * tcfg.rollouts // tcfg.mini_batches, model.layout.size,
+                           generator=torch.Generator().manual_seed(0)).to(env.device)
+    compile_network(model.network, tcfg.compile, model.layout.unpack(minibatch),
+                    record=run / COMPILE_CHOICE)
     value: PolicyValueModel | PrivilegedValue = model
     states: dict = {}
     if tcfg.privileged_critic:
