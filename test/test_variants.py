@@ -76,9 +76,12 @@ def test_the_shipped_pipeline_parses_and_names_an_existing_teacher(tmp_path):
     stages = load_pipeline(PIPELINE)
     assert set(stages) == {"imitate", "mission"}
     assert stages["imitate"].stage == "imitate" and stages["mission"].stage == "mission"
-    assert len(stages["imitate"].scenario_names) == 4
-    with open(stages["imitate"].expert) as fh:  # read from the pipeline file's folder
-        assert yaml.safe_load(fh)
+    # The four Table I scenarios and projectile.
+    assert set(stages["imitate"].scenario_names) == {
+        "dense_static", "simple_dynamic", "medium_dynamic", "complex_dynamic", "projectile"}
+    for teacher_or_ranges in (stages["imitate"].expert, stages["imitate"].randomise):
+        with open(teacher_or_ranges) as fh:  # read from the pipeline file's folder
+            assert yaml.safe_load(fh)
     bad = tmp_path / "pipeline.yaml"
     bad.write_text("imitate: {stage: imitate}\nfinetune: {stage: base}\n")
     with pytest.raises(ConfigError, match="finetune"):
