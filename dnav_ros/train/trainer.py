@@ -430,6 +430,10 @@ def train(
 
 
 def _stop(signum: int, frame: object) -> None:
+    # Once: a second signal (kill right after Ctrl-C, or both from a job control) would raise
+    # again inside the checkpointing ``finally`` and lose the checkpoint it is writing.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     raise KeyboardInterrupt(f"signal {signum}")
 
 
