@@ -1,0 +1,390 @@
+"""A safety shield on the raw cloud: the last line of defence behind the policy.
+
+The policy's velocity command passes unchanged when the vehicle, flying it, can still stop short
+of every sensed surface and does not run into what moves; otherwise the shield returns the
+velocity nearest to it that is safe, or, if none is, the brake (or a command whose first
+violation comes later). It reads only what the navigator already holds -- the levelled current
+scan and an earlier one (:class:`~dnav_ros.perception.history.ScanHistory`) and the odometry's
+velocity -- and nothing the network learned: no map, no tracker, no other sensor.
+
+Safe means, for a candidate command rolled out through the vehicle's model (the simulator's
+first-order lag with its acceleration limit, semi-implicit Euler, as
+:func:`dnav_ros.sim.vehicle.kinematics` flies it):
+
+- *every point where it is now*: held for ``hold`` (the tick until the shield can act again,
+  plus latency), then braked at the acceleration limit until stopped, the vehicle keeps
+  ``clearance`` = collision radius + margin from every point -- the braking-distance rule of
+  PX4's collision prevention, through the lag, in 3-D. Braking is always a candidate, so a
+  vehicle that was safe stays able to stop; moving points are held here too, so this rule does
+  not depend on the motion estimate being right.
+- *moving points, extrapolated* at their estimated velocity: held for ``mover_horizon``, the
+  vehicle keeps the clearance (growing by ``mover_growth`` per second, the estimate's error) --
+  the velocity obstacles of NavRL's safety shield, on points instead of tracked objects. A
+  braking vehicle does not escape something that comes at it, so here the command is held.
+
+The motion is estimated from the displacement between the two scans, per coarse cell (see
+:mod:`dnav_ros.navigator.kernels` and ``docs/shield.md``): a point with a previous point nearby
+is the same surface resampled; one where the previous scan saw something at or in front of it
+was revealed, not arrived; the others are displaced from their nearest previous point, and a
+cell whose displacements agree moves. Everything else is static.
+
+Frames: every vector shares the levelled frame of :func:`~dnav_ros.perception.history.level` --
+world (ENU) axes, origin at the UAV -- so the command and the velocity are world-frame ENU
+velocities, as ``NavigatorCore.tick`` outputs and the odometry estimates them. Any frame that
+differs from it by a yaw only (the goal-aligned frame) works the same, if all inputs share it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from dnav_ros.navigator import kernels as K
+
+# What ShieldInfo.reason says, by the kernel's return code.
+REASONS = {K.CLEAR: "clear", K.ADJUSTED: "adjusted", K.NO_SAFE: "no_safe_command",
+           K.UNTRUSTED_CLOUD: "untrusted_cloud"}
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """The shield's vehicle model, clearance, reach, motion estimate and candidate set.
+
+    Defaults: the simulator's vehicle (VehicleConfig: v_max 3 m/s, tau 0.45 s, 6 m/s^2) at the
+    navigator's 20 Hz, and its 0.3 m collision radius (SimConfig.collision_radius)."""
+
+    # --- The vehicle, as the simulator flies it: a candidate is judged by what the vehicle
+    # would do with it, not by the straight line it points along.
+    tau: float = 0.45  # s, first-order lag of the velocity behind its command
+    max_accel: float = 6.0  # m/s^2, norm limit on the tracking acceleration (the brake's too)
+    max_speed: float = 3.0  # m/s, v_max: commands are clamped to it as the vehicle clamps them
+    period: float = 0.05  # s, the shield runs every navigator tick (20 Hz)
+    # s, a candidate is held this long before the rollout brakes: the tick until the shield can
+    # change it, plus one tick of command latency (the pipeline's and the link's).
+    hold: float = 0.1
+    # s, rollout step (the simulator's dt) and so the check spacing: 0.15 m at v_max, and the
+    # margin covers the chord between checks (a point margin-clear of both ends of a 0.15 m step
+    # is at least sqrt(0.4^2 - 0.075^2) = 0.39 m from the whole step).
+    step: float = 0.05
+    # s, the longest static rollout: hold + brake from v_max takes 0.1 + 0.5 s, so this only
+    # cuts short a rollout from well above v_max (an odometry glitch).
+    horizon: float = 1.0
+
+    # --- Clearance and reach.
+    collision_radius: float = 0.3  # m, from the UAV centre to any surface (SimConfig's)
+    # m on top: the check spacing's chord and the scan's range noise (2 cm), and little more,
+    # so that a 1.2 m aperture leaves the vehicle 0.2 m either side of its centre line.
+    margin: float = 0.1
+    # m, points farther away are not considered. The static rollouts read at most 1.6 m at
+    # v_max (hold + one step + braking distance + clearance: kernels.static_reach); the rest is
+    # for the moving points, which come toward the vehicle while it flies toward them.
+    radius: float = 4.0
+    # m, bucket edge: >= the clearance, so a clearance query reads at most 3 x 3 x 3 buckets and
+    # a bucket is coarse enough to carry one velocity (a moving object spans one or a few).
+    cell: float = 0.5
+
+    # --- Moving points: the previous scan against the current one, per bucket.
+    # m, a current point with a previous point this close is a resampled surface, not a moving
+    # one: it bounds the motion the estimate can see from below (1.2 m/s between consecutive
+    # 10 Hz scans, 0.6 m/s against the scan two back), and must exceed the scans' point spacing
+    # on a surface, or static surfaces would "move".
+    match_radius: float = 0.12
+    # m, a current point counts as arrived only if the previous scan saw through it, i.e. its
+    # nearest return in that direction lay this much beyond it: what was behind a mover and is
+    # now revealed is not moving, and range noise (2 cm) does not make things move.
+    see_through: float = 0.1
+    # m/s, the fastest surface tracked: the nearest previous point is searched within this
+    # speed times the scans' interval, at most 2 cells (a faster object is held where it is).
+    max_object_speed: float = 5.0
+    min_mover_speed: float = 0.8  # m/s, slower cells are static (below the resampling noise)
+    # |mean displacement| / mean |displacement| of a cell's arrived points: resampling noise
+    # points every way along the surface and averages out; a moving surface agrees.
+    coherence: float = 0.8
+    min_mover_points: int = 5  # arrived points a bucket needs before it can move (of samples)
+    samples: int = 16  # points tested per bucket: the estimate's cost does not grow with density
+    mover_horizon: float = 1.0  # s, moving points are extrapolated and avoided this long
+    # m/s, the clearance to a moving point grows this much per second of extrapolation: the
+    # velocity estimate's error (a bucket's mean displacement over one scan interval).
+    mover_growth: float = 0.2
+    mover_voxel: float = 0.1  # m, moving points are thinned to one per cell of this edge...
+    max_movers: int = 512  # ...and at most this many (more: the rest are only held in place)
+    # Directions of the previous scan's free-space record (a cube map, 6 x side^2 cells): coarse
+    # enough that a sparse scan leaves few cells without a return, fine enough that an oblique
+    # surface's nearest return in a cell is not far in front of its other points.
+    cube_side: int = 24
+    # Whether a point in a direction where the previous scan had no return (within the radius)
+    # may have arrived: a mover against the sky, or a gap in a sparse scan (coherence and
+    # min_mover_points then keep a resampled surface still). Off, a mover needs a background.
+    unknown_arrives: bool = True
+    # Points per scan the motion estimate and the moving points use: beyond the static reach
+    # (where the static rollouts never look) a scan of N points keeps every (N // this)-th, so
+    # the cost stops growing with the scan. Within the static reach every point is kept.
+    max_points: int = 8192
+
+    # --- Candidates, tried nearest to the command first: a fixed set of directions at three
+    # speeds (every way out, including back and up/down), the command slowed down along its own
+    # direction (PX4's behaviour), hover and the brake; the first safe one is then moved toward
+    # the command by bisection, so the answer is nearer than the set's spacing.
+    azimuths: int = 24  # directions per elevation ring (15 deg apart)
+    elevations_deg: tuple[float, ...] = (-45.0, -20.0, 0.0, 20.0, 45.0)  # rings, plus up and down
+    speeds: tuple[float, ...] = (1.0, 2.0 / 3.0, 1.0 / 3.0)  # fractions of v_max
+    scales: tuple[float, ...] = (0.75, 0.5, 0.25)  # fractions of the command
+    refine: int = 6  # bisection steps: 1/64 of the way between the candidate and the command
+    starts: int = 3  # bisections from this many of the nearest safe candidates; the nearest wins
+    # A cloud with more than this fraction of non-finite points is not trusted: brake.
+    untrusted_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        positive = ("tau", "max_accel", "max_speed", "period", "hold", "step", "horizon",
+                    "collision_radius", "radius", "cell", "match_radius", "max_object_speed",
+                    "mover_horizon", "mover_voxel")
+        bad = [name for name in positive if not getattr(self, name) > 0]
+        checks = {
+            "margin": self.margin >= 0, "see_through": self.see_through >= 0,
+            "min_mover_speed": self.min_mover_speed > 0, "coherence": 0 <= self.coherence <= 1,
+            "min_mover_points": self.min_mover_points >= 1, "samples": self.samples >= 1,
+            "mover_growth": self.mover_growth >= 0, "max_movers": self.max_movers >= 1,
+            "azimuths": self.azimuths >= 1, "speeds": all(0 < s <= 1 for s in self.speeds),
+            "scales": all(0 < s < 1 for s in self.scales), "refine": self.refine >= 0,
+            "starts": self.starts >= 1, "cube_side": self.cube_side >= 1,
+            "max_points": self.max_points >= 1,
+            "untrusted_fraction": 0 <= self.untrusted_fraction <= 1,
+            "cell": self.cell >= self.clearance,
+        }
+        bad += [name for name, ok in checks.items() if not ok]
+        finite = all(math.isfinite(v) for v in (*self.elevations_deg, self.horizon, self.radius))
+        if bad or not finite:
+            raise ValueError(f"ShieldConfig: invalid {sorted(set(bad))} in {self}")
+
+    @property
+    def clearance(self) -> float:
+        """m, the distance kept from every point: collision radius + margin."""
+        return self.collision_radius + self.margin
+
+    def kernel_params(self) -> np.ndarray:
+        """The parameter vector of :mod:`dnav_ros.navigator.kernels` (cached per config)."""
+        return _params(self)
+
+    def candidates(self) -> np.ndarray:
+        """The fixed candidate velocities [K,3] (m/s): each direction at each speed."""
+        return _candidates(self)
+
+
+@functools.cache
+def _params(cfg: ShieldConfig) -> np.ndarray:
+    p = np.zeros(K.N_PARAMS)
+    p[K.TAU], p[K.ACCEL], p[K.VMAX], p[K.PERIOD] = cfg.tau, cfg.max_accel, cfg.max_speed, cfg.period
+    p[K.HOLD], p[K.STEP], p[K.HORIZON] = cfg.hold, cfg.step, cfg.horizon
+    p[K.CLEARANCE], p[K.RADIUS], p[K.CELL] = cfg.clearance, cfg.radius, cfg.cell
+    p[K.MATCH], p[K.SEE_THROUGH], p[K.OBJECT_SPEED] = (cfg.match_radius, cfg.see_through,
+                                                        cfg.max_object_speed)
+    p[K.MIN_SPEED], p[K.COHERENCE] = cfg.min_mover_speed, cfg.coherence
+    p[K.MIN_POINTS], p[K.SAMPLES] = cfg.min_mover_points, cfg.samples
+    p[K.MOVER_HORIZON], p[K.GROWTH] = cfg.mover_horizon, cfg.mover_growth
+    p[K.MAX_MOVERS], p[K.MOVER_VOXEL] = cfg.max_movers, cfg.mover_voxel
+    p[K.REFINE], p[K.STARTS], p[K.UNTRUSTED] = cfg.refine, cfg.starts, cfg.untrusted_fraction
+    p[K.MAX_POINTS], p[K.CUBE_SIDE] = cfg.max_points, cfg.cube_side
+    p[K.UNKNOWN_ARRIVES] = float(cfg.unknown_arrives)
+    p.flags.writeable = False
+    return p
+
+
+@functools.cache
+def _scales(cfg: ShieldConfig) -> np.ndarray:
+    scales = np.asarray(cfg.scales, np.float64)
+    scales.flags.writeable = False
+    return scales
+
+
+@functools.cache
+def _candidates(cfg: ShieldConfig) -> np.ndarray:
+    directions = [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
+    for elevation in np.radians(cfg.elevations_deg):
+        for azimuth in np.arange(cfg.azimuths) * (2.0 * math.pi / cfg.azimuths):
+            directions.append((math.cos(elevation) * math.cos(azimuth),
+                               math.cos(elevation) * math.sin(azimuth), math.sin(elevation)))
+    unit = np.asarray(directions)
+    speeds = np.asarray(cfg.speeds) * cfg.max_speed
+    fixed = (speeds[:, None, None] * unit[None]).reshape(-1, 3)
+    fixed.flags.writeable = False
+    return fixed
+
+
+DEFAULT = ShieldConfig()
+
+
+class ShieldInfo(NamedTuple):
+    """What the shield saw and did in one call."""
+
+    reason: str  # clear | adjusted | no_safe_command | untrusted_cloud | invalid_command |
+    # invalid_velocity | malformed_points
+    points: int  # points used: finite, within ``radius``, thinned beyond the static reach
+    invalid: int  # non-finite input points (dropped)
+    moving: int  # of ``points``, taken as moving
+    moving_cells: int  # buckets the motion estimate found moving (0 with point_velocity)
+    movers: int  # moving points after thinning (what the mover rollouts check)
+    evaluated: int  # rollouts run (the command, candidates, bisection steps)
+    violation_s: float  # s into the command's rollout at which it broke the clearance; inf: never
+    nearest_m: float  # distance to the nearest point if within the clearance, else inf
+
+
+class ShieldResult(NamedTuple):
+    """``safe_command, intervened, info = shield(...)``."""
+
+    command: np.ndarray  # [3] float64, m/s, same frame as the input command
+    intervened: bool  # False: ``command`` is the input command, unchanged
+    info: ShieldInfo
+
+
+def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:
+    """The command that decelerates the vehicle at its acceleration limit along its velocity
+    (never by more than stops within one period): what the shield sends when no candidate is
+    safe and nothing better is known. Zero (hover) for a non-finite velocity."""
+    v = np.asarray(velocity, np.float64).reshape(-1)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        return np.zeros(3)
+    speed = float(np.linalg.norm(v))
+    if speed < 1e-9:
+        return np.zeros(3)
+    keep = 1.0 - min(cfg.max_accel * cfg.tau, speed * cfg.tau / cfg.period) / speed
+    return v * keep
+
+
+def _vector(value: Any) -> np.ndarray | None:
+    """A finite float64 3-vector, or None."""
+    try:
+        v = np.asarray(_numpy(value), np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    return v if v.shape == (3,) and np.isfinite(v).all() else None
+
+
+def _numpy(value: Any) -> Any:
+    """Torch tensors (any device, with or without grad) as numpy; anything else as it is."""
+    if hasattr(value, "detach") and hasattr(value, "cpu"):
+        return value.detach().cpu().numpy()
+    return value
+
+
+def _cloud(value: Any) -> np.ndarray | None:
+    """[N,3] float32 C-contiguous (an [N, >3] cloud keeps its first three columns), or None."""
+    if value is None:
+        return np.empty((0, 3), np.float32)
+    try:
+        cloud = np.asarray(_numpy(value))
+        if cloud.size == 0:
+            return np.empty((0, 3), np.float32)
+        if cloud.ndim != 2 or cloud.shape[1] < 3 or cloud.dtype.kind not in "fiu":
+            return None
+        return np.ascontiguousarray(cloud[:, :3], np.float32)
+    except (TypeError, ValueError):
+        return None
+
+
+def _scalar(value: Any) -> float:
+    """A finite float (numpy and torch scalars too), or 0.0."""
+    try:
+        x = float(_numpy(value))
+    except (TypeError, ValueError):
+        return 0.0
+    return x if math.isfinite(x) else 0.0
+
+
+def _fallback(reason: str, command: np.ndarray) -> ShieldResult:
+    return ShieldResult(command, True, ShieldInfo(reason, 0, 0, 0, 0, 0, 0, math.inf, math.inf))
+
+
+def shield(
+    command: Any,
+    velocity: Any,
+    points: Any,
+    previous: Any = None,
+    cfg: ShieldConfig = DEFAULT,
+    *,
+    offset: Any = (0.0, 0.0, 0.0),
+    dt: float = 0.1,
+    age: float = 0.0,
+    point_velocity: Any = None,
+) -> ShieldResult:
+    """The policy's command, or the velocity nearest to it that keeps the clearance.
+
+    command: [3] m/s, the policy's velocity command in the levelled frame (world ENU axes; as
+    ``NavigatorCore.tick`` outputs it). velocity: [3] m/s, the vehicle's current velocity, same
+    axes (the odometry estimate). points: [N,3] m, the current scan levelled and relative to the
+    UAV (what ``ScanHistory`` stores for the newest frame, transposed); non-finite rows dropped.
+    previous: [M,3] an earlier scan, levelled and relative to the UAV *where it was taken* (the
+    history's frame t-1, or t-2 to see slower motion), with ``offset`` = p_{t-k} - p_t (m, where
+    that was relative to now: eq. 3's shift) and ``dt`` = t - t_{t-k} (s, between the scans):
+    the motion estimate's input. Or, instead,
+    point_velocity: [N,3] m/s per point of ``points`` (a tracker's, or ground truth). Neither:
+    the world is static. age: s since the current scan was taken (the navigator ticks at 20 Hz
+    on a 10 Hz scan): moving points are extrapolated from then. numpy arrays or CPU/GPU torch
+    tensors, any float dtype.
+
+    Returns ``(command, intervened, info)``: the input command unchanged (as float64) when it is
+    safe, else the nearest safe velocity found (norm <= v_max), else -- nothing safe -- the
+    brake (:func:`brake_command`), or a candidate whose first violation comes later. Inside
+    the clearance already, safe means leaving it. Never raises for bad data: a
+    non-finite command gives the brake, a non-finite velocity hover (zero), a cloud that is mostly
+    non-finite or not [N,3] the brake. An empty cloud has nothing to avoid: the command passes
+    (a missing or stale cloud is the navigator's to hold on, as it does).
+    """
+    v = _vector(velocity)
+    if v is None:
+        return _fallback("invalid_velocity", np.zeros(3))
+    c = _vector(command)
+    if c is None:
+        return _fallback("invalid_command", brake_command(v, cfg))
+    cloud = _cloud(points)
+    if cloud is None:
+        return _fallback("malformed_points", brake_command(v, cfg))
+    none = np.empty((0, 3), np.float32)
+    prev, shift, interval, flows = none, np.zeros(3), 0.0, none
+    if point_velocity is not None:
+        flows = _cloud(point_velocity)
+        if flows is None or flows.shape[0] != cloud.shape[0]:
+            return _fallback("malformed_points", brake_command(v, cfg))
+    elif previous is not None:
+        # An unusable previous scan or interval costs the motion estimate, not the shield.
+        prev = _cloud(previous)
+        shift = _vector(offset)
+        interval = _scalar(dt)
+        if prev is None or shift is None or interval <= 0:
+            prev, shift, interval = none, np.zeros(3), 0.0
+    late = _scalar(age)
+    out = np.empty(3)
+    stats = np.empty(K.N_STATS)
+    code = K.shield_kernel(c, v, cloud, prev, shift, interval, max(late, 0.0), flows,
+                           cfg.candidates(), _scales(cfg), cfg.kernel_params(), out, stats)
+    violation = stats[K.S_VIOLATION] if stats[K.S_VIOLATION] > 0 else math.inf
+    nearest = stats[K.S_NEAREST] if stats[K.S_NEAREST] < cfg.clearance else math.inf
+    info = ShieldInfo(REASONS[code], int(stats[K.S_POINTS]), int(stats[K.S_INVALID]),
+                      int(stats[K.S_MOVING]), int(stats[K.S_MOVING_CELLS]),
+                      int(stats[K.S_MOVERS]), int(stats[K.S_EVALUATED]), float(violation),
+                      float(nearest))
+    if code == K.CLEAR:
+        return ShieldResult(c, False, info)
+    if not np.isfinite(out).all():  # cannot happen for finite inputs; never hand on a NaN
+        out = brake_command(v, cfg)
+    return ShieldResult(out, True, info)
+
+
+def estimate_motion(
+    points: Any, previous: Any, offset: Any = (0.0, 0.0, 0.0), dt: float = 0.1,
+    cfg: ShieldConfig = DEFAULT,
+) -> np.ndarray:
+    """The shield's motion estimate on its own: the velocity [N,3] (m/s, levelled axes) it gives
+    each point of ``points``, zero for the static ones and for those beyond ``radius``. Arguments
+    as for :func:`shield`."""
+    cloud, prev, shift, interval = _cloud(points), _cloud(previous), _vector(offset), _scalar(dt)
+    if cloud is None:
+        raise ValueError("points must be [N,3]")
+    out = np.zeros((cloud.shape[0], 3), np.float32)
+    if prev is None or shift is None or interval <= 0 or cloud.shape[0] == 0:
+        return out
+    K.motion_kernel(cloud, prev, shift, interval, cfg.kernel_params(), out)
+    return out
