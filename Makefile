@@ -20,11 +20,12 @@ install: $(STAMP)
 
 # The main job: sim_bridge and navigator as two processes over DDS (shared memory, localhost
 # discovery) fly a medium_dynamic episode with the shipped model; outcome, timings and a
-# top-down trajectory PNG. Seed 2: the first from 0 up that the model flies to the goal.
+# top-down trajectory PNG. Seed 101: a world no table reports, chosen as validation seeds are
+# (100 ends in a collision, 101 reaches the goal), never a test seed.
 demo: install
 	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && \
 	  FASTDDS_BUILTIN_TRANSPORTS=SHM ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-	  $(VENV)/bin/dnav demo-flight --scenario medium_dynamic --seed 2 --out demo_flight.png'
+	  $(VENV)/bin/dnav demo-flight --scenario medium_dynamic --seed 101 --out demo_flight.png'
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dnav_ros test launch setup.py

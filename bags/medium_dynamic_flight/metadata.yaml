@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 8
   storage_identifier: mcap
   duration:
-    nanoseconds: 6549988584
+    nanoseconds: 6449972079
   starting_time:
-    nanoseconds_since_epoch: 1797599969799057869
-  message_count: 1493
+    nanoseconds_since_epoch: 1797862990033808240
+  message_count: 1722
   topics_with_message_count:
   - topic_metadata:
       name: /cloud
@@ -16,7 +16,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5
-    message_count: 208
+    message_count: 239
   - topic_metadata:
       name: /odom
       type: nav_msgs/msg/Odometry
@@ -26,7 +26,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-    message_count: 414
+    message_count: 478
   - topic_metadata:
       name: /goal
       type: geometry_msgs/msg/PoseStamped
@@ -36,7 +36,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
-    message_count: 22
+    message_count: 24
   - topic_metadata:
       name: /cmd_vel
       type: geometry_msgs/msg/TwistStamped
@@ -46,7 +46,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-    message_count: 413
+    message_count: 478
   - topic_metadata:
       name: /clock
       type: rosgraph_msgs/msg/Clock
@@ -56,7 +56,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-    message_count: 414
+    message_count: 478
   - topic_metadata:
       name: /sim_bridge/episode
       type: std_msgs/msg/String
@@ -76,7 +76,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
-    message_count: 21
+    message_count: 24
   compression_format: ''
   compression_mode: ''
   relative_file_paths:
@@ -84,9 +84,9 @@ rosbag2_bagfile_information:
   files:
   - path: medium_dynamic_flight_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797599969799057869
+      nanoseconds_since_epoch: 1797862990033808240
     duration:
-      nanoseconds: 6549988584
-    message_count: 1493
+      nanoseconds: 6449972079
+    message_count: 1722
   custom_data: {}
   ros_distro: jazzy

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 8
   storage_identifier: mcap
   duration:
-    nanoseconds: 5724111376
+    nanoseconds: 5978188809
   starting_time:
-    nanoseconds_since_epoch: 1797599995238862466
-  message_count: 1366
+    nanoseconds_since_epoch: 1797863012519158985
+  message_count: 1338
   topics_with_message_count:
   - topic_metadata:
       name: /cloud
@@ -16,7 +16,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5
-    message_count: 190
+    message_count: 186
   - topic_metadata:
       name: /odom
       type: nav_msgs/msg/Odometry
@@ -26,7 +26,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-    message_count: 379
+    message_count: 371
   - topic_metadata:
       name: /waypoints
       type: nav_msgs/msg/Path
@@ -36,7 +36,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_1957a5bb3cee5da65c4e52e52b65a93df227efce4c20f8458b36e73066ca334b
-    message_count: 19
+    message_count: 20
   - topic_metadata:
       name: /cmd_vel
       type: geometry_msgs/msg/TwistStamped
@@ -46,7 +46,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64
-    message_count: 379
+    message_count: 370
   - topic_metadata:
       name: /clock
       type: rosgraph_msgs/msg/Clock
@@ -56,7 +56,7 @@ rosbag2_bagfile_information:
         \ *id001\n  liveliness: 1\n  liveliness_lease_duration: *id001\n  avoid_ros_namespace_conventions:\
         \ false\n"
       type_description_hash: RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564
-    message_count: 379
+    message_count: 371
   - topic_metadata:
       name: /sim_bridge/episode
       type: std_msgs/msg/String
@@ -84,9 +84,9 @@ rosbag2_bagfile_information:
   files:
   - path: ring_crossing_flight_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797599995238862466
+      nanoseconds_since_epoch: 1797863012519158985
     duration:
-      nanoseconds: 5724111376
-    message_count: 1366
+      nanoseconds: 5978188809
+    message_count: 1338
   custom_data: {}
   ros_distro: jazzy
