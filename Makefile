@@ -20,8 +20,8 @@ install: $(STAMP)
 
 # The main job: sim_bridge and navigator as two processes over DDS (shared memory, localhost
 # discovery) fly a medium_dynamic episode with the shipped model; outcome, timings and a
-# top-down trajectory PNG. Seed 101: a world no table reports, chosen as validation seeds are
-# (100 ends in a collision, 101 reaches the goal), never a test seed.
+# top-down trajectory PNG. Seed 101 (sim_bridge seeds are not the evaluation's, so no table
+# reports it): the first from 100 up that the model flies to the goal (100 ends in a collision).
 demo: install
 	$(NETNS) sh -c '{ [ -z "$(NETNS)" ] || ip link set lo up; } && \
 	  FASTDDS_BUILTIN_TRANSPORTS=SHM ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \

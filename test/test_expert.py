@@ -284,3 +284,26 @@ def test_the_rollouts_fly_the_commands_still_in_the_delay_line_first() -> None:
         expert.plan(env)
         worst[delay] = expert.score(env, hover)[1][0]
     assert worst[0] <= 0.0 < worst[3]
+
+
+def test_in_flight_lists_the_delay_line_in_the_order_the_vehicle_flies_it() -> None:
+    """Distinct commands sent over 3 ticks to a vehicle with a 2-tick delay: in_flight gives
+    what the vehicle will fly on the next two ticks, which stepping it then confirms."""
+    from dnav_ros.expert.planner import in_flight
+    from dnav_ros.sim.config import VehicleConfig
+    from dnav_ros.sim.vehicle import Vehicle
+
+    v = Vehicle(VehicleConfig(command_delay=(2, 2), tau_min=0.05, tau_max=0.05,
+                              max_accel=(1e3, 1e3)), 1, torch.device("cpu"),
+                torch.Generator().manual_seed(0))
+    v.reset(torch.arange(1), torch.zeros(1, 3), torch.zeros(1))
+    for speed in (0.5, 1.0, 1.5):
+        v.step(torch.tensor([[speed, 0.0, 0.0]]), torch.zeros(1), 0.05)
+    pending, count = in_flight(v)
+    assert count.tolist() == [2]
+    np.testing.assert_allclose(pending[0, :2, 0], [1.0, 1.5])
+    flown = []
+    for _ in range(2):  # tau = dt: the vehicle reaches each command within its tick
+        v.step(torch.tensor([[9.0, 0.0, 0.0]]), torch.zeros(1), 0.05)
+        flown.append(v.velocity[0, 0].item())
+    np.testing.assert_allclose(flown, [1.0, 1.5], atol=1e-5)

@@ -231,3 +231,14 @@ def test_training_lays_the_randomisation_over_every_scenario_and_records_it(tmp_
     assert extra["randomise"] == {"vehicle": {"command_delay": [1, 2]},
                                   "lidar": {"dropout": [0.1, 0.2]}}
     assert extra["train"]["randomise"] == str(small)
+
+
+def test_the_altitude_band_spans_the_rings_with_or_without_way_goal_targets() -> None:
+    for way_goal in (True, False):
+        cfg = dataclasses.replace(load_scenario("ring_crossing"), way_goal=way_goal)
+        env = NavEnv(cfg, batch_size=8, seed=2, device="cpu")
+        env.reset()
+        heights = np.concatenate((env.world.start[:, None, 2], env.world.goal[:, None, 2],
+                                  env.world.ring_centre[..., 2]), 1)
+        expected = np.stack((heights.min(1) - 0.2, heights.max(1) + 0.2), 1)
+        np.testing.assert_allclose(env.altitude_band.numpy(), expected, atol=1e-5)

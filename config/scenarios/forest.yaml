@@ -5,8 +5,8 @@
 # (rotating bars), sagging cables (wires) and one thrown ball. The vehicle follows its
 # setpoint with a 0.5 s lag and at most 4 m/s^2, cruises tilted against drag, acts 100 ms
 # after its scan, and reads a LIO-like pose (0.1 m drift, 0.7 deg yaw drift, 5 mm jitter).
-# Each value lies inside training's ranges (config/randomise.yaml); the layout is no
-# training scenario's.
+# Each vehicle and odometry value lies inside training's ranges (config/randomise.yaml); the
+# layout, and trunks up to 0.25 m (training's poles: 0.1-0.2 m), are no training scenario's.
 name: forest
 world:
   n_static: 60

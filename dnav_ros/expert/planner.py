@@ -28,11 +28,12 @@ class Expert:
     """Plans for every env of a :class:`~dnav_ros.sim.env.NavEnv` from its true state.
 
     The previous choice (a candidate, and the smoothness term's reference) is the command the
-    env's vehicle flew last tick, whoever chose it: when the expert flies that is its own last
-    plan; when a student flies (DAgger) the label then depends only on what the student's
-    observation reflects (its velocity and acceleration), not on a plan nobody executed. With
-    ``ExpertConfig.previous = "velocity"`` it is the vehicle's velocity instead. A new episode
-    (the env's step counter at 0) starts without one.
+    env's vehicle was sent last tick (it flies it once its command delay has passed), whoever
+    chose it: when the expert flies that is its own last plan; when a student flies (DAgger) the
+    label then depends only on what the student's observation reflects (its velocity and
+    acceleration), not on a plan nobody executed. With ``ExpertConfig.previous = "velocity"`` it
+    is the vehicle's velocity instead. A new episode (the env's step counter at 0) starts
+    without one.
     """
 
     def __init__(self, cfg: ExpertConfig | None = None) -> None:
@@ -62,7 +63,9 @@ class Expert:
         if self.fields is not None and self.fields.shape != (b, *self._field_shape(env)):
             self.fields = None  # another batch, arena or target count: every route anew
         new = env.steps == 0
-        flown = env.vehicle.velocity if self.cfg.previous == "velocity" else env.commands[0]
+        # The last command sent is in the odometry's frame; the plan is in the true one.
+        sent = rotate_z(env.commands[0], -env.vehicle.yaw_drift[1])
+        flown = env.vehicle.velocity if self.cfg.previous == "velocity" else sent
         self.previous = host_f64(flown)
         self.previous[new] = np.nan
         self._route(env, np.ones(b, bool) if self.fields is None else new)

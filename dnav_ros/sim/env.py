@@ -210,7 +210,10 @@ class NavEnv:
             points = self.world.goal[ids, None]
         self.targets.index_copy_(0, index, self._t(points))
         self.active.index_fill_(0, index, 0)
-        heights = torch.cat((start[:, None, 2], self.targets[index, :, 2]), 1)
+        # Rings count whether or not they are targets (an ablation without the way-goal
+        # state still flies through them).
+        rings = self._t(self.world.ring_centre[ids, :, 2])
+        heights = torch.cat((start[:, None, 2], self.targets[index, :, 2], rings), 1)
         margin = self.cfg.reward.altitude_margin
         band = torch.stack((heights.amin(1) - margin, heights.amax(1) + margin), 1)
         self.altitude_band.index_copy_(0, index, band)

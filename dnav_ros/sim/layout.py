@@ -1,12 +1,12 @@
 """Episode layouts of the Sec. IV.A scenarios, drawn in one compiled call per episode.
 
 A layout is start and goal on two different arena edges, rings on the line between them, then
-static boxes and cylinders, linear movers, rotating bars, thin wires and balls, each placed
-clear of start, goal and rings by rejection sampling. numba runs numpy's own Generator
-(bit generator and distributions), so the draws are numpy's; the arithmetic is numpy's too
-(no fastmath). The layouts are those of the plain numpy code this replaced, bit for bit
-(``test_layouts_are_pinned`` holds every preset to that code's digests), in one compiled call
-instead of ~150 small numpy calls, which dominated an episode reset (docs/simulator.md).
+static boxes and cylinders, thin poles, linear movers, rotating bars, thin wires and balls,
+each placed clear of start, goal and rings by rejection sampling. numba runs numpy's own
+Generator (bit generator and distributions), so the draws are numpy's; the arithmetic is
+numpy's too (no fastmath). One compiled call instead of ~150 small numpy calls, which dominated
+an episode reset (docs/simulator.md); ``test_layouts_are_pinned`` holds every preset to its
+digests, so a seed's worlds change only when a definition is meant to.
 
 Rows are written in the layouts of :mod:`dnav_ros.sim.kernels.geometry`, in the row order
 documented in :mod:`dnav_ros.sim.world`.

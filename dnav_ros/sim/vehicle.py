@@ -137,7 +137,7 @@ class Vehicle:
             first = math.sqrt(2.0) * std * z[0]
             state[0].index_copy_(0, ids, first)
             state[1].index_copy_(0, ids, 0.5 * first + math.sqrt(0.5) * std * z[1])
-        self._read_odometry()
+        self._read_odometry(ids)
 
     def _normal(self, shape: tuple[int, ...], n: int) -> Tensor:
         """Standard normal draws of ``shape`` with its second entry (the envs) set to n."""
@@ -176,16 +176,22 @@ class Vehicle:
             state[0] = a * state[0] + math.sqrt(2.0 * (1.0 - a * a)) * std * z
             state[1] = state[1] + (1.0 - a) * (state[0] - state[1])
 
-    def _read_odometry(self) -> None:
-        """The pose the policy reads: drift, jitter and (a stress test) white noise added."""
+    def _read_odometry(self, ids: Tensor | None = None) -> None:
+        """The pose the policy reads: drift, jitter and (a stress test) white noise added; a
+        new reading for the envs of index ``ids`` only (a reset), else for every env."""
         cfg = self.cfg
-        position = self.position + self.drift[1]
+        position = self.position if ids is None else self.position[ids]
+        position = position + (self.drift[1] if ids is None else self.drift[1, ids])
         noise = math.hypot(cfg.odometry.jitter_std, cfg.odom_white_std)
         if noise > 0.0:
             z = torch.randn(position.shape, generator=self.gen, device=self.gen.device)
             position = position + noise * z.to(position.device)
-        self.odom_position = position
-        self.odom_rotation = self.rotation
+        rotation = self.rotation if ids is None else self.rotation[ids]
         if cfg.odometry.yaw_rms_deg[1] > 0.0:
-            columns = self.rotation.transpose(1, 2)
-            self.odom_rotation = rotate_z(columns, self.yaw_drift[1]).transpose(1, 2)
+            yaw_error = self.yaw_drift[1] if ids is None else self.yaw_drift[1, ids]
+            rotation = rotate_z(rotation.transpose(1, 2), yaw_error).transpose(1, 2)
+        if ids is None:
+            self.odom_position, self.odom_rotation = position, rotation
+        else:
+            self.odom_position = self.odom_position.index_copy(0, ids, position)
+            self.odom_rotation = self.odom_rotation.index_copy(0, ids, rotation)

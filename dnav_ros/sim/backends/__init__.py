@@ -2,8 +2,8 @@
 
 Each backend module (``numba``, ``torch``) defines the same functions with the same arguments:
 
-- ``vehicle_step(cfg, tau, position, velocity, yaw, command, yaw_target, dt)``: the vehicle's
-  new (position, velocity, acceleration, yaw, rotation), fresh tensors
+- ``vehicle_step(cfg, tau, max_accel, drag, position, velocity, yaw, command, yaw_target,
+  dt)``: the vehicle's new (position, velocity, acceleration, yaw, rotation), fresh tensors
   (:func:`~dnav_ros.sim.vehicle.kinematics`);
 - the reward terms of :mod:`dnav_ros.sim.rewards` that run every step: ``progress(cfg,
   velocity, position, target)``, ``depth_terms(cfg, depth, sensing_radius)`` and
