@@ -8,7 +8,7 @@ sim_bridge:
     lock_step: true             # advance only when the tick's cmd_vel has arrived
     lock_step_timeout: 5.0      # s (wall): then fly zero velocity for that tick
     cmd_timeout: 0.5            # s (sim), free-running: older commands -> zero velocity
-    min_subscribers: 1          # lock-step start: listeners on odom and cloud
+    min_subscribers: 1          # start: listeners on odom and cloud (lock-step: + cmd_vel)
     horizon: 0                  # steps per episode, 0: the scenario's
     episodes: 1                 # 0: forever
     exit_on_done: true

@@ -63,8 +63,8 @@ class SimBridgeConfig:
     cmd_timeout: float = documented(
         0.5, "s (sim), free-running: an older command is replaced by zero velocity")
     min_subscribers: int = documented(
-        1, "lock-step: start once this many subscribers listen to odom and cloud (e.g. 2: the "
-        "navigator and a recorder)")
+        1, "start once this many subscribers listen to odom and cloud (e.g. 2: the navigator "
+        "and a recorder); lock-step also waits for a cmd_vel publisher")
     horizon: int = documented(0, "steps per episode, 0: the scenario's")
     episodes: int = documented(1, "episodes to fly before stopping, 0: forever")
     exit_on_done: bool = documented(True, "shut the node down after the last episode")
@@ -129,9 +129,10 @@ class SimBridgeNode(Node):
             self.started = False
             self.create_timer(0.05, self._lock_step_watchdog)
         else:
-            self.started = True
-            self._new_episode()
-            self.create_timer(self.dt / cfg.rate, self._step)
+            # Free-running flies on the wall clock once someone listens, so that a navigator's
+            # start-up (imports, model load, discovery) is not flown as hover among movers.
+            self.started = False
+            self.start_timer = self.create_timer(0.05, self._free_running_start)
         self.get_logger().info(
             f"sim_bridge: {scenario.name} seed {cfg.seed}, lock_step={cfg.lock_step}, "
             f"goal {self.env.goal[0].tolist()}"
@@ -240,6 +241,15 @@ class SimBridgeNode(Node):
         if (self.cfg.lock_step and self.started and not self.done
                 and self.command_stamp >= self.sim_time - 1e-6):
             self._step()
+
+    def _free_running_start(self) -> None:
+        if self.started or not all(p.get_subscription_count() >= self.cfg.min_subscribers
+                                   for p in (self.odom_pub, self.cloud_pub)):
+            return
+        self.started = True
+        self.start_timer.cancel()
+        self._new_episode()
+        self.create_timer(self.dt / self.cfg.rate, self._step)
 
     def _lock_step_watchdog(self) -> None:
         if self.done:
