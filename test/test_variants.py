@@ -22,6 +22,7 @@ from dnav_ros.policy.export import (
     load_policy,
     save_checkpoint,
 )
+from dnav_ros.train.config import randomisation
 from dnav_ros.train.variants import VARIANTS, fresh_network, load_pipeline, run_stage, stage_owner
 
 PIPELINE = Path(__file__).resolve().parents[1] / "config" / "pipeline.yaml"
@@ -181,12 +182,21 @@ def test_a_run_from_before_a_new_setting_counts_as_trained_with_its_default(tmp_
     init = fresh_network(VARIANTS["dnav_pipeline"], tcfg, tmp_path)
     network, pcfg, ncfg, _ = load_checkpoint(init)
     older = {k: v for k, v in to_dict(tcfg).items() if k != "exploration_std"}
-    save_checkpoint(run / "checkpoint.pt", network, pcfg, ncfg, {"step": 5, "train": older})
+    save_checkpoint(run / "checkpoint.pt", network, pcfg, ncfg,
+                    {"step": 5, "train": older, "randomise": randomisation(tcfg)})
     (run / "dagger_optimizer.pt").touch()
     _check_recipe(tcfg, run)
     _check_recipe(replace(tcfg, timesteps=99, threads=2), run)  # pacing only
     with pytest.raises(ConfigError, match="exploration_std"):
         _check_recipe(replace(tcfg, exploration_std=0.2), run)
+    # The ranges are compared by what they say, whatever the file's path.
+    edited = tmp_path / "randomise.yaml"
+    edited.write_text("vehicle:\n  command_delay: [0, 5]\n")
+    with pytest.raises(ConfigError, match="contents of randomise"):
+        _check_recipe(replace(tcfg, randomise=str(edited)), run)
+    same = tmp_path / "same.yaml"
+    same.write_text(Path(tcfg.randomise).read_text())
+    _check_recipe(replace(tcfg, randomise=str(same)), run)
     (run / "dagger_optimizer.pt").unlink()
     with pytest.raises(ConfigError, match=r"no dagger_optimizer\.pt"):
         _check_recipe(tcfg, run)

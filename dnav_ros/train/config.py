@@ -4,6 +4,7 @@ scenario) and the public D-NAV/NavRL PPO settings."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 # "imitate": DAgger from the privileged expert (train/dagger.py), the warm start of the PPO stages.
 STAGES = ("base", "mission", "imitate")
@@ -135,6 +136,15 @@ class TrainConfig:
     def scenario_names(self) -> tuple[str, ...]:
         """The scenarios trained in (several for a mixture)."""
         return tuple(name.strip() for name in self.scenario_name.split(","))
+
+
+def randomisation(tcfg: TrainConfig) -> dict:
+    """The SimConfig fields of the ``tcfg.randomise`` YAML file (none without one)."""
+    if not tcfg.randomise:
+        return {}
+    import yaml
+
+    return yaml.safe_load(Path(tcfg.randomise).read_text()) or {}
 
 
 # A run folder's files.

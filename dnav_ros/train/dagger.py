@@ -36,13 +36,12 @@ from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv
-from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig
+from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig, randomisation
 from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
     COMPILE_CHOICE,
     compile_network,
     interruptible,
-    randomisation,
     set_threads,
     training_scenario,
 )
@@ -200,6 +199,7 @@ def imitate(
             group["lr"] = tcfg.dagger_learning_rate
         counters.update(state["counters"])
     envs = tcfg.envs // len(names)
+    ranges = randomisation(tcfg)  # recorded as the simulators below read it
     # Each scenario of a mixture its own simulator and teacher (seeded apart).
     parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
                                 tcfg.seed + counters["step"] + 100_003 * k, device="cpu"),
@@ -219,7 +219,7 @@ def imitate(
     def save() -> None:
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
-            "randomise": randomisation(tcfg), "init": init_label, **outcomes["all"].summary()})
+            "randomise": ranges, "init": init_label, **outcomes["all"].summary()})
         with written_atomically(run / OPTIMIZER) as tmp:
             torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, tmp)
 

@@ -38,7 +38,7 @@ from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_ato
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.parallel import make_env
-from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig
+from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig, randomisation
 from dnav_ros.train.skrl_adapter import PolicyValueModel, PrivilegedValue, SkrlNavEnv
 
 
@@ -58,6 +58,8 @@ class DNavPPO(PPO):
     ) -> None:
         """``init``: what the run started from (recorded in every checkpoint)."""
         self.run, self.tcfg, self.pcfg, self.ncfg, self.env = run, tcfg, pcfg, ncfg, env
+        # What the simulators were built with, recorded as read then (the file may change).
+        self.ranges = randomisation(tcfg)
         self.start_step, self.init_from = start_step, init
         self.started = self.last_log = self.last_checkpoint = time.monotonic()
         self.logged_step = 0
@@ -147,7 +149,7 @@ class DNavPPO(PPO):
             {
                 "step": self.start_step + self.done_steps,
                 "train": to_dict(self.tcfg),
-                "randomise": randomisation(self.tcfg),
+                "randomise": self.ranges,
                 "init": self.init_from,
                 **self.env.stats.summary(),
             },
@@ -262,15 +264,6 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     R_g) -- eq. 13's constant and goal terms on every later step (TrainConfig.success_hold)."""
     gamma = tcfg.discount_factor
     return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
-
-
-def randomisation(tcfg: TrainConfig) -> dict:
-    """The SimConfig fields of the ``tcfg.randomise`` YAML file (none without one)."""
-    if not tcfg.randomise:
-        return {}
-    import yaml
-
-    return yaml.safe_load(Path(tcfg.randomise).read_text()) or {}
 
 
 def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:

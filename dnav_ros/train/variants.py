@@ -34,7 +34,13 @@ from dnav_ros.policy.export import (
     save_checkpoint,
 )
 from dnav_ros.policy.network import DNavNetwork
-from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, OPTIMIZER, TrainConfig
+from dnav_ros.train.config import (
+    AGENT_STATE,
+    CHECKPOINT,
+    OPTIMIZER,
+    TrainConfig,
+    randomisation,
+)
 
 # The pipeline's stages in order: every variant is distilled from the expert; Table II's then
 # go on to stage 2 (Sec. III.F: R_func on ring_crossing).
@@ -195,7 +201,11 @@ def _check_recipe(tcfg: TrainConfig, run: Path) -> None:
     # default: the behaviour the run had.
     trained = to_dict(from_dict(TrainConfig, checkpoint_extra(run / CHECKPOINT)["train"]))
     wanted = to_dict(tcfg)
-    changed = sorted(k for k in wanted if k not in _PACING and trained[k] != wanted[k])
+    # The ranges by what they say, not by the file's path (which moves with the checkout).
+    changed = sorted(k for k in wanted
+                     if k not in (*_PACING, "randomise") and trained[k] != wanted[k])
+    if checkpoint_extra(run / CHECKPOINT).get("randomise", {}) != randomisation(tcfg):
+        changed.append("the contents of randomise")
     if changed:
         raise ConfigError(f"{run} was trained with other settings than the pipeline's "
                           f"({', '.join(changed)}): delete the folder to train it again")
