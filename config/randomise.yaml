@@ -12,10 +12,11 @@ vehicle:
   command_delay: [0, 2]
   # Cruise tilt against drag: up to 0.6/s, about 10 deg at 3 m/s.
   drag: [0.0, 0.6]
-  # LIO-like odometry error: a drift of up to 0.3 m RMS with up to 2 deg of yaw drift.
+  # LIO-like odometry error: a drift of up to 0.3 m RMS with up to 0.5 deg of yaw drift (it
+  # turns the displacement since the start: 0.5 deg is 0.3 m at 35 m).
   odometry:
     drift_rms: [0.0, 0.3]
-    yaw_rms_deg: [0.0, 2.0]
+    yaw_rms_deg: [0.0, 0.5]
     jitter_std: 0.005
 lidar:
   range_noise_std: [0.02, 0.3]

@@ -111,7 +111,7 @@ def test_lio_like_odometry_error_std_and_correlation_time() -> None:
 
 def test_lio_preset_of_eval_and_the_noise_scenario() -> None:
     lio = OdometryErrorConfig.lio(0.3)
-    assert lio.drift_rms == (0.3, 0.3) and lio.yaw_rms_deg == pytest.approx((2.0, 2.0))
+    assert lio.drift_rms == (0.3, 0.3) and lio.yaw_rms_deg == pytest.approx((0.3, 0.3))
     assert lio.jitter_std == 0.005 and not OdometryErrorConfig.lio(0.0).active
     noisy = load_scenario("medium_dynamic_noisy")
     assert noisy.vehicle.odometry == lio and noisy.lidar.range_noise_std == (0.3, 0.3)
@@ -242,3 +242,26 @@ def test_the_altitude_band_spans_the_rings_with_or_without_way_goal_targets() ->
                                   env.world.ring_centre[..., 2]), 1)
         expected = np.stack((heights.min(1) - 0.2, heights.max(1) + 0.2), 1)
         np.testing.assert_allclose(env.altitude_band.numpy(), expected, atol=1e-5)
+
+
+def test_the_odometry_frame_is_yawed_by_the_drift_about_the_start() -> None:
+    """With a yaw drift only, the reported displacement since the start is the true one turned
+    by the drift, and a command sent in that frame is flown turned back: the vehicle reports
+    flying where it was told."""
+    odo = OdometryErrorConfig(yaw_rms_deg=(5.0, 5.0), yaw_tau=1e6)  # a frozen drift
+    v = Vehicle(VehicleConfig(odometry=odo, tau_min=0.05, tau_max=0.05, max_accel=(1e3, 1e3)),
+                4, torch.device("cpu"), torch.Generator().manual_seed(3))
+    start = torch.tensor([[5.0, 5.0, 1.0]]).repeat(4, 1)
+    v.reset(torch.arange(4), start, torch.zeros(4))
+    yaw = v.yaw_drift[1].clone()
+    assert yaw.abs().min() > 1e-3
+    for _ in range(20):
+        v.step(torch.tensor([[2.0, 0.0, 0.0]]).repeat(4, 1), torch.zeros(4), 0.05)
+    reported = v.odom_position - start
+    true = v.position - start
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    turned = torch.stack((c * true[:, 0] - s * true[:, 1], s * true[:, 0] + c * true[:, 1],
+                          true[:, 2]), 1)
+    torch.testing.assert_close(reported, turned, atol=1e-4, rtol=0)
+    # In the odometry's frame the vehicle went along +x, as commanded.
+    assert (reported[:, 1].abs() < 1e-3).all() and (reported[:, 0] > 1.5).all()

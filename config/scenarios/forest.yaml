@@ -4,7 +4,7 @@
 # boxes and cylinders, people or carts crossing (linear movers), swinging doors and baffles
 # (rotating bars), sagging cables (wires) and one thrown ball. The vehicle follows its
 # setpoint with a 0.5 s lag and at most 4 m/s^2, cruises tilted against drag, acts 100 ms
-# after its scan, and reads a LIO-like pose (0.1 m drift, 0.7 deg yaw drift, 5 mm jitter).
+# after its scan, and reads a LIO-like pose (0.1 m drift, 0.1 deg yaw drift, 5 mm jitter).
 # Each vehicle and odometry value lies inside training's ranges (config/randomise.yaml); the
 # layout, and trunks up to 0.25 m (training's poles: 0.1-0.2 m), are no training scenario's.
 name: forest
@@ -25,5 +25,5 @@ vehicle:
   command_delay: 2
   odometry:
     drift_rms: 0.1
-    yaw_rms_deg: 0.67
+    yaw_rms_deg: 0.1
     jitter_std: 0.005

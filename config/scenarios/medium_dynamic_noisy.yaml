@@ -1,6 +1,6 @@
 # Table III noise ablation ("With noise", mu_sense = 0.3 m): Medium Dynamic with 0.3 m noise on
 # the LiDAR ranges and 0.3 m of LIO-like position error (RMS of a slowly wandering 3-D offset,
-# 2 s time constant; a 2 deg RMS yaw drift; 5 mm jitter per reading: OdometryErrorConfig.lio).
+# 2 s time constant; a 0.3 deg RMS yaw drift; 5 mm jitter per reading: OdometryErrorConfig.lio).
 name: medium_dynamic_noisy
 world:
   n_static: 200
@@ -12,5 +12,5 @@ lidar:
 vehicle:
   odometry:
     drift_rms: 0.3
-    yaw_rms_deg: 2.0
+    yaw_rms_deg: 0.3
     jitter_std: 0.005

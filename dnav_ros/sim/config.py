@@ -83,8 +83,10 @@ class OdometryErrorConfig:
     @classmethod
     def lio(cls, rms: float) -> OdometryErrorConfig:
         """The LIO-like error of ``dnav eval --odom-noise RMS``: drift of that RMS (2 s time
-        constant), a yaw drift of 2 deg RMS per 0.3 m (10 s) and 5 mm of jitter per reading."""
-        yaw = 2.0 * rms / 0.3
+        constant), a yaw drift of 0.3 deg RMS per 0.3 m (10 s) and 5 mm of jitter per reading.
+        The yaw drift turns the whole displacement since the start, so 0.3 deg is already
+        0.15 m at 30 m: more, and the yaw, not the drift asked for, would set the error."""
+        yaw = 0.3 * rms / 0.3
         return cls(drift_rms=(rms, rms), yaw_rms_deg=(yaw, yaw), jitter_std=0.005 if rms else 0.0)
 
 

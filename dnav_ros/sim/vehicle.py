@@ -69,7 +69,8 @@ class Vehicle:
     Each episode draws its vehicle (VehicleConfig's ranges: lag, acceleration limit, drag,
     command delay) and its odometry error (:class:`~dnav_ros.sim.config.OdometryErrorConfig`).
     The odometry frame is where the policy lives: ``odom_position`` / ``odom_rotation`` are the
-    pose it reads (offset by the drift, yawed by the yaw drift), and the commands it sends are
+    pose it reads (yawed by the yaw drift about the episode's start, offset by the position
+    drift), and the commands it sends are
     in that frame, so :meth:`step` turns them back by the yaw drift before the vehicle flies
     them, as an autopilot fusing the same odometry would.
     """
@@ -101,6 +102,7 @@ class Vehicle:
         self.yaw_std = torch.zeros(b, device=device)
         self.odom_position = self.position.clone()
         self.odom_rotation = self.rotation.clone()
+        self.origin = self.position.clone()  # where each episode started: the yaw drift's pivot
 
     def _uniform(self, n: int, span: tuple[float, float]) -> Tensor:
         u = torch.rand(n, generator=self.gen, device=self.gen.device).to(self.tau.device)
@@ -112,6 +114,7 @@ class Vehicle:
         draw of the episode's vehicle and odometry error."""
         cfg, n = self.cfg, len(ids)
         self.position.index_copy_(0, ids, position)
+        self.origin.index_copy_(0, ids, position)
         self.velocity.index_fill_(0, ids, 0.0)
         self.acceleration.index_fill_(0, ids, 0.0)
         self.yaw.index_copy_(0, ids, yaw)
@@ -180,16 +183,19 @@ class Vehicle:
         """The pose the policy reads: drift, jitter and (a stress test) white noise added; a
         new reading for the envs of index ``ids`` only (a reset), else for every env."""
         cfg = self.cfg
-        position = self.position if ids is None else self.position[ids]
-        position = position + (self.drift[1] if ids is None else self.drift[1, ids])
+        rows = slice(None) if ids is None else ids
+        position, rotation = self.position[rows], self.rotation[rows]
+        if cfg.odometry.yaw_rms_deg[1] > 0.0:
+            # The odometry frame is yawed by the drift about where the episode started: the
+            # displacement since then, the attitude and (Vehicle.step) the commands alike.
+            yaw_error, origin = self.yaw_drift[1, rows], self.origin[rows]
+            position = origin + rotate_z(position - origin, yaw_error)
+            rotation = rotate_z(rotation.transpose(1, 2), yaw_error).transpose(1, 2)
+        position = position + self.drift[1, rows]
         noise = math.hypot(cfg.odometry.jitter_std, cfg.odom_white_std)
         if noise > 0.0:
             z = torch.randn(position.shape, generator=self.gen, device=self.gen.device)
             position = position + noise * z.to(position.device)
-        rotation = self.rotation if ids is None else self.rotation[ids]
-        if cfg.odometry.yaw_rms_deg[1] > 0.0:
-            yaw_error = self.yaw_drift[1] if ids is None else self.yaw_drift[1, ids]
-            rotation = rotate_z(rotation.transpose(1, 2), yaw_error).transpose(1, 2)
         if ids is None:
             self.odom_position, self.odom_rotation = position, rotation
         else:
