@@ -15,5 +15,7 @@ navigator:
     tick_source: "timer"            # timer | odom (lock-step simulation)
     tick_on_cloud: true             # timer mode: tick as soon as a cloud is in the history
     pose_wait: 0.1                  # s a cloud waits for odometry with its stamp
+    shield: true                    # safety shield on the raw cloud (false: the pure policy)
+    shield_config: ""               # YAML of shield settings for your vehicle (config/shield.yaml)
     threads: 1                      # torch intra-op threads
     warn_period: 2.0                # s between repeated warnings

@@ -149,3 +149,37 @@ def test_benchmark_lists_every_row_and_drops_figures_of_a_replaced_model(tmp_pat
     assert "| + Way-goal | ring_crossing | — | *not trained yet* |" in text
     assert "0.68" not in text and "0.90" not in text and f"*{NOT_MEASURED}*" in text
     assert "0.80" not in text
+
+
+def straight_at_the_goal(obs):
+    """Full speed along the goal-aligned x axis, whatever is in the way."""
+    return torch.tensor([[1.0, 0.0, 0.0]]).expand(obs.state.shape[0], 3)
+
+
+def test_the_shield_changes_nothing_where_nothing_is_near():
+    """In the empty arena the shielded controller flies exactly the pure one's episodes."""
+    from dnav_ros.eval.evaluate import Shielded
+
+    sim = scenario_for_eval("empty")
+    pure = evaluate(straight_at_the_goal, sim, episodes=3, seed=0)
+    shielded = evaluate(Shielded(straight_at_the_goal), sim, episodes=3, seed=0)
+    assert shielded.pop("shield_rate") == 0.0
+    assert shielded == pure and pure["mean_speed"] > 2.0
+
+
+def test_the_shield_stops_a_controller_that_flies_into_everything():
+    """Straight at the goal through dense clutter: the pure controller collides in most
+    episodes; behind the shield (set for the scenario's vehicle) it collides in at most half
+    as many, and the shield says how often it acted."""
+    import dataclasses
+
+    from dnav_ros.eval.evaluate import Shielded, vehicle_shield
+
+    sim = dataclasses.replace(scenario_for_eval("dense_static"), horizon=200)
+    pure = evaluate(straight_at_the_goal, sim, episodes=12, seed=0)
+    shielded = evaluate(Shielded(straight_at_the_goal), sim, episodes=12, seed=0)
+    assert pure["collision"] >= 0.5, pure
+    assert shielded["collision"] <= pure["collision"] / 2, (pure, shielded)
+    assert 0.0 < shielded["shield_rate"] < 1.0
+    shield = vehicle_shield(scenario_for_eval("forest"), 3.0)  # the forest's slow vehicle
+    assert (shield.tau, shield.max_accel, shield.hold) == (0.5, 4.0, 0.2)

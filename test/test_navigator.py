@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import qos_profile_sensor_data
@@ -305,3 +305,42 @@ def test_a_speed_cap_above_the_models_v_max_is_a_clear_start_up_error(ros, model
     with pytest.raises(ModelMismatchError, match=r"speed_cap=4\.5 exceeds the model's max_speed"):
         NavigatorNode(context=ros.context, parameter_overrides=[
             Parameter("model", value=model), Parameter("speed_cap", value=4.5)])
+
+
+@pytest.mark.parametrize("shield", [True, False])
+def test_the_shield_parameter_and_its_status(ros, model, shield):
+    """A policy asking for full speed at a wall 0.45 m ahead: with ``shield`` on (the default)
+    cmd_vel is slower than the policy's command and ``~/status`` says the shield acted, with
+    the policy's command beside it; off, cmd_vel is exactly the policy's command."""
+    rig = Rig(ros, model, shield=shield)
+    core = rig.nav.core
+    trained = core.policy
+    core.policy = type("Fixed", (), {"perception": trained.perception, "path": trained.path,
+                                     "act": lambda self, obs: torch.tensor([[1.0, 0.0, 0.0]])})()
+    shield_status: list[DiagnosticStatus] = []
+    rig.node.create_subscription(
+        DiagnosticArray, "navigator/status",
+        lambda msg: shield_status.extend(s for s in msg.status if s.name.endswith("shield")), 10)
+    rig.send_goal()
+    g = np.arange(-1.5, 1.5, 0.05)
+    y, z = np.meshgrid(g, g)
+    wall = np.stack((np.full(y.size, 0.45), y.ravel(), z.ravel()), 1).astype(np.float32)
+    rig.cmds.clear()
+
+    def commanded() -> bool:
+        rig.cloud_pub.publish(make_cloud(wall, rig.header("body")))
+        return any(rig.state_at(c.header.stamp) == "navigating" for c in rig.cmds)
+
+    assert ros.spin_until(commanded, 10.0)
+    cmd = next(c for c in rig.cmds if rig.state_at(c.header.stamp) == "navigating").twist.linear
+    assert ros.spin_until(lambda: bool(shield_status))
+    last = shield_status[-1]
+    if shield:
+        assert cmd.x < 3.0 - 0.5
+        values = {kv.key: kv.value for kv in last.values}
+        assert ros.spin_until(lambda: int({kv.key: kv.value for kv in shield_status[-1].values}
+                                            ["interventions"]) > 0)
+        assert values["policy_velocity"].startswith("3.000")
+    else:
+        assert (cmd.x, cmd.y, cmd.z) == (3.0, 0.0, 0.0)
+        assert last.message == "off"

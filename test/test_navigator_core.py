@@ -50,7 +50,7 @@ def test_states_and_stale_inputs_stop_within_one_tick(policy):
     feed(core, 0.05, points=cloud())
     result = core.tick(0.05)
     assert result.state == "navigating" and np.linalg.norm(result.velocity) > 0
-    assert set(result.latency_ms) == {"push_ms", "perception_ms", "policy_ms"}
+    assert set(result.latency_ms) == {"push_ms", "perception_ms", "policy_ms", "shield_ms"}
     # Odometry keeps coming, the cloud stops: the first tick past stale_timeout holds still.
     t = 0.05
     while t < 0.05 + stale + 2 * cfg_period:
@@ -301,3 +301,69 @@ def test_a_body_frame_twist_is_rotated_into_the_world(policy):
         core.on_odom(0.0, 0.0, "camera_init", np.zeros(3), yaw90, np.array([2.0, 0.0, 0.0]),
                      twist_in_body=in_body)
         np.testing.assert_allclose(core.motion.velocity[0], expected, atol=1e-6)
+
+
+def patch(x: float, half: float = 0.3, step: float = 0.03) -> np.ndarray:
+    """A square of points facing the UAV at x metres ahead (a box's face)."""
+    g = np.arange(-half, half + 1e-9, step)
+    y, z = np.meshgrid(g, g)
+    return np.stack((np.full(y.size, x), y.ravel(), z.ravel()), 1).astype(np.float32)
+
+
+def fixed_policy(core: NavigatorCore, action) -> None:
+    """The policy replaced by one that always asks for ``action`` (goal-aligned, normalised),
+    so that what the shield does to a known command can be checked."""
+    policy = core.policy
+    core.policy = type("Fixed", (), {"perception": policy.perception, "path": policy.path,
+                                     "act": lambda self, obs: torch.tensor([action])})()
+
+
+@pytest.mark.parametrize("on", [True, False])
+def test_the_shield_slows_a_command_into_a_wall_and_off_passes_it_exactly(policy, on):
+    """Flying 3 m/s at a wall 1.2 m ahead, the policy asking for full speed on: the shield
+    sends a slower command along the same line (the policy's kept beside it); off, the node
+    sends exactly the policy's command."""
+    core = make_core(policy, shield=on)
+    fixed_policy(core, [1.0, 0.0, 0.0])
+    core.set_targets(np.array([[20.0, 0.0, 1.5]]), "")
+    wall = patch(1.2, half=2.0, step=0.05)
+    for t in (0.0, 0.1, 0.2):
+        core.on_odom(t, t, "camera_init", np.array([0.0, 0, 1.5]), IDENTITY_Q,
+                     np.array([3.0, 0, 0]))
+        core.on_cloud(t, t, "body", wall)
+    result = core.tick(0.21)
+    assert result.state == "navigating"
+    if not on:
+        assert result.shield is None and result.policy_velocity is None
+        np.testing.assert_array_equal(result.velocity, [3.0, 0.0, 0.0])
+        return
+    np.testing.assert_allclose(result.policy_velocity, [3.0, 0.0, 0.0], atol=1e-6)
+    assert result.shield.reason in ("adjusted", "no_safe_command")
+    assert result.velocity[0] < 3.0 - 0.5 and core.interventions == 1
+    assert "shield" in result.reason and result.latency_ms["shield_ms"] > 0
+
+
+def test_the_shield_passes_a_command_in_open_space_unchanged(policy):
+    core = make_core(policy)
+    fixed_policy(core, [0.7, 0.2, 0.0])
+    core.set_targets(np.array([[20.0, 0.0, 1.5]]), "")
+    far = cloud() * 3 + np.float32([30.0, 0.0, 0.0])  # nothing within 4 m
+    for t in (0.0, 0.1, 0.2):
+        feed(core, t, points=far)
+    result = core.tick(0.2)
+    assert result.shield.reason == "clear" and core.interventions == 0
+    np.testing.assert_array_equal(result.velocity, result.policy_velocity)
+
+
+def test_the_shield_sees_what_moves_between_the_historys_scans(policy):
+    """A face coming head-on at 2 m/s over three 10 Hz scans: the shield's motion estimate,
+    run on the history's current scan and the one two back with their stamps' interval,
+    takes its points as moving; the same face standing still moves nothing."""
+    for speed, moving in ((2.0, True), (0.0, False)):
+        core = make_core(policy)
+        fixed_policy(core, [0.0, 0.0, 0.0])
+        core.set_targets(np.array([[20.0, 0.0, 1.5]]), "")
+        for t in (0.0, 0.1, 0.2):
+            feed(core, t, points=patch(3.0 - speed * t))
+        info = core.tick(0.2).shield
+        assert (info.moving > 0) == moving, (speed, info)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ import torch
 
 from dnav_ros.navigator.shield import (
     DEFAULT,
+    ScanMemory,
+    Scans,
     ShieldConfig,
     brake_command,
     estimate_motion,
@@ -98,24 +101,36 @@ def wall(x: float) -> list:
 
 
 def closed_loop(world: World, command, p0, v0, duration: float, shielded: bool = True,
-                back: int = 1, seed: int = 0, cfg: ShieldConfig = DEFAULT) -> dict:
+                back: int = 1, seed: int = 0, cfg: ShieldConfig = DEFAULT,
+                fov_min_deg: float | None = None, memory: bool = False) -> dict:
     """Fly ``command(p)`` through the shield every tick, on a 10 Hz scan of ``world`` re-expressed
-    relative to the vehicle, with the scan ``back`` scans earlier as the previous frame."""
+    relative to the vehicle, with the scan ``back`` scans earlier as the previous frame.
+    ``fov_min_deg``: the scan sees nothing below this elevation (a Mid-360's -7 deg);
+    ``memory``: the shield also gets what its ScanMemory holds out of sight."""
     rng = np.random.default_rng(seed)
     p, v = np.array(p0, float), np.array(v0, float)
     scans: list[tuple[float, np.ndarray, np.ndarray]] = []
+    remembered = ScanMemory(cfg)
     nearest, changed, deviation, t = math.inf, 0, 0.0, 0.0
     for _ in range(round(duration / TICK)):
         if not scans or t - scans[-1][0] >= SCAN - 1e-9:
-            scans.append((t, p.copy(), world.scan(t, p, rng)))
+            scan = world.scan(t, p, rng)
+            if fov_min_deg is not None:
+                horizontal = np.hypot(scan[:, 0], scan[:, 1])
+                scan = scan[scan[:, 2] >= horizontal * math.tan(math.radians(fov_min_deg))]
+            scans.append((t, p.copy(), scan))
+            remembered.remember(scan.astype(np.float32), p, t)
         taken, where, points = scans[-1]
         wanted = np.asarray(command(p), float)
         if shielded:
+            before, there, previous = scans[max(len(scans) - 1 - back, 0)]
+            view = Scans(points + (where - p), previous, there - p)
+            if memory:
+                view = view.with_unseen(remembered.unseen(p))
             extra = {}
             if len(scans) > back:
-                before, there, previous = scans[-1 - back]
-                extra = dict(previous=previous, offset=there - p, dt=taken - before)
-            out, intervened, _ = shield(wanted, v, points + (where - p), cfg=cfg, age=t - taken,
+                extra = dict(previous=view.previous, offset=view.offset, dt=taken - before)
+            out, intervened, _ = shield(wanted, v, view.points, cfg=cfg, age=t - taken,
                                         **extra)
             changed += intervened
             deviation = max(deviation, float(np.linalg.norm(out - wanted)))
@@ -369,3 +384,67 @@ def test_config_is_checked():
     with pytest.raises(ValueError, match="cell"):
         ShieldConfig(cell=0.3)  # smaller than the clearance
     assert dataclasses.replace(DEFAULT, max_speed=2.0).candidates().max() == pytest.approx(2.0)
+
+
+def test_history_scans_shift_the_current_scan_to_the_uav_now_and_offset_the_earlier():
+    """Eq. 3's shift: a point seen 2 m ahead from x = 0, the UAV now at x = 0.5, is 1.5 m ahead;
+    the scan two back, taken from x = -0.5, keeps its coordinates with offset -1 m."""
+    from dnav_ros.navigator.shield import history_scans
+    from dnav_ros.perception import PerceptionConfig, ScanHistory
+
+    history = ScanHistory(PerceptionConfig(history=3))
+    for x in (-0.5, -0.25, 0.0):
+        history.push(torch.tensor([[[2.0, 0.0, 0.0], [0.0, 3.0, 0.0]]]), None,
+                     torch.eye(3)[None], torch.tensor([[x, 0.0, 1.0]]))
+    scans = history_scans(history, 0, [0.5, 0.0, 1.0], frame=2)
+    np.testing.assert_allclose(scans.points, [[1.5, 0, 0], [-0.5, 3, 0]], atol=1e-6)
+    np.testing.assert_allclose(scans.previous, [[2.0, 0, 0], [0.0, 3, 0]], atol=1e-6)
+    np.testing.assert_allclose(scans.offset, [-1.0, 0.0, 0.0], atol=1e-6)
+    # More frames back than the history holds: the oldest.
+    np.testing.assert_allclose(history_scans(history, 0, [0.5, 0, 1], 9).offset, [-1.0, 0, 0],
+                               atol=1e-6)
+
+
+def test_the_shield_settings_file_is_the_defaults_and_the_speed_is_the_models(tmp_path):
+    from dnav_ros.config import ConfigError
+    from dnav_ros.navigator.shield import load_config
+
+    shipped = Path(__file__).resolve().parents[1] / "config" / "shield.yaml"
+    assert load_config(shipped, 3.0) == DEFAULT
+    assert load_config("", 2.0) == dataclasses.replace(DEFAULT, max_speed=2.0)
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("tau: 0.8\nmax_accel: 3.0\nhold: 0.2\n")
+    cfg = load_config(mine, 2.5)
+    assert (cfg.tau, cfg.max_accel, cfg.hold, cfg.max_speed) == (0.8, 3.0, 0.2, 2.5)
+    mine.write_text("max_speed: 5.0\n")
+    with pytest.raises(ConfigError, match="max_speed"):
+        load_config(mine, 3.0)
+    mine.write_text("tua: 0.8\n")
+    with pytest.raises(ConfigError, match="tua"):
+        load_config(mine, 3.0)
+
+
+@pytest.mark.parametrize("memory", [True, False])
+def test_an_obstacle_top_that_drops_out_of_sight_is_remembered(memory):
+    """Level flight at 2.5 m/s toward a box whose top is 0.15 m below the vehicle, seen only
+    above -7 deg: from 1.2 m on its top is out of sight. With the memory of the last second's
+    scans the shield stops short of it; without, the vehicle skims into it."""
+    box = World([((2.5, -1.0, 0.0), (3.5, 1.0, 1.35), (0.0, 0.0, 0.0))], density=3000)
+    out = closed_loop(box, ahead(2.5), (0.0, 0.0, 1.5), (2.5, 0.0, 0.0), 3.0,
+                      fov_min_deg=-7.0, memory=memory)
+    if memory:
+        assert out["nearest"] > DEFAULT.collision_radius, out
+    else:
+        assert out["nearest"] < DEFAULT.collision_radius, out
+
+
+def test_the_memory_holds_only_what_is_out_of_sight_and_recent():
+    memory = ScanMemory(dataclasses.replace(DEFAULT, memory_s=0.5))
+    below = np.array([[1.0, 0.0, -0.5]], np.float32)  # -27 deg from where it was seen
+    level = np.array([[1.0, 0.0, 0.2]], np.float32)  # in sight: the current scan has it
+    memory.remember(np.concatenate((below, level)), (0.0, 0.0, 1.0), 0.0)
+    assert len(memory.unseen((0.0, 0.0, 1.0))) == 0  # the newest scan is the current one
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.1)
+    np.testing.assert_allclose(memory.unseen((0.5, 0.0, 1.0)), [[0.5, 0.0, -0.5]], atol=1e-6)
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.7)  # 0.7 s later
+    assert len(memory.unseen((0.5, 0.0, 1.0))) == 0

@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--odom-white-noise", type=float,
                    help="stress test: white noise of this std (m) on every odometry position")
     e.add_argument("--range-noise", type=float, help="LiDAR range noise std, m (ablation: 0.3)")
+    e.add_argument("--shield", action="store_true",
+                   help="fly the model behind the navigator's safety shield, set for the "
+                   "scenario's vehicle (docs/shield.md); reports its intervention rate")
     e.add_argument("--json", action="store_true", help="print one JSON line")
     e.set_defaults(func=_eval)
 
@@ -98,7 +101,10 @@ def _eval(args: argparse.Namespace) -> int:
               baseline=args.baseline,
               way_goal=None if args.way_goal is None else args.way_goal == "on",
               odom_noise=args.odom_noise, range_noise=args.range_noise,
-              odom_white_noise=args.odom_white_noise)
+              odom_white_noise=args.odom_white_noise, shield=args.shield)
+    if args.shield and args.model is None:
+        print("dnav eval: --shield filters a model's commands (--model)", file=sys.stderr)
+        return 2
     try:
         result = run_row(row, args.episodes, [args.seed],
                          log=lambda s: print(s, file=sys.stderr))
@@ -117,6 +123,8 @@ def _eval(args: argparse.Namespace) -> int:
         "mean_speed": result["mean_speed"]["mean"],
         "cross_rate": result["crossed"]["mean"],
     }
+    if args.shield:
+        line["shield_rate"] = result["shield_rate"]["mean"]
     print_report(line, args.json)
     return 0
 

@@ -12,11 +12,17 @@ import dataclasses
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
+import numpy as np
 import torch
 from torch import Tensor
 
+from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, history_scans, shield
 from dnav_ros.perception.config import PerceptionConfig
-from dnav_ros.perception.observation import Observation
+from dnav_ros.perception.observation import (
+    Observation,
+    action_to_velocity,
+    velocity_to_action,
+)
 from dnav_ros.sim.config import OdometryErrorConfig, SimConfig, load_scenario
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train.config import EVAL_SEED_BASE
@@ -49,6 +55,76 @@ def scenario_for_eval(name: str, odom_noise: float | None = None,
     if range_noise is not None:
         lidar = dataclasses.replace(lidar, range_noise_std=range_noise)
     return dataclasses.replace(cfg, vehicle=vehicle, lidar=lidar)
+
+
+def vehicle_shield(sim: SimConfig, max_speed: float) -> ShieldConfig:
+    """The shield configured for the scenario's vehicle as a builder would set it for theirs:
+    its slowest lag, its lowest acceleration limit, and the longest command delay on top of the
+    default hold (a tick until the shield acts again and one of latency)."""
+    v = sim.vehicle
+    return dataclasses.replace(ShieldConfig(), tau=v.tau_max, max_accel=v.max_accel[0],
+                               max_speed=max_speed, period=sim.dt,
+                               hold=ShieldConfig.hold + v.command_delay[1] * sim.dt)
+
+
+class Shielded:
+    """A controller with the navigator's safety shield behind it: each env's command goes
+    through :func:`~dnav_ros.navigator.shield.shield` on the env's own perception history and
+    odometry-estimated velocity, as the node runs it. ``cfg`` None: :func:`vehicle_shield` of
+    each env's scenario."""
+
+    def __init__(self, inner: Controller | Privileged, cfg: ShieldConfig | None = None) -> None:
+        self.inner, self.cfg = inner, cfg
+
+    def controller(self, env: NavEnv) -> ShieldedController:
+        inner = self.inner.controller(env) if isinstance(self.inner, Privileged) else self.inner
+        cfg = self.cfg or vehicle_shield(env.cfg, env.pcfg.max_speed)
+        return ShieldedController(inner, env, cfg)
+
+
+class ShieldedController:
+    """One env batch's shielded controller; ``ticks`` and ``interventions`` [B] count each
+    env's current episode (the shield's intervention rate is their ratio)."""
+
+    def __init__(self, inner: Controller, env: NavEnv, cfg: ShieldConfig) -> None:
+        self.inner, self.env, self.cfg = inner, env, cfg
+        self.ticks = np.zeros(env.batch_size)
+        self.interventions = np.zeros(env.batch_size)
+        self.memory = [ScanMemory(cfg) for _ in range(env.batch_size)]
+
+    def __call__(self, obs: Observation) -> Tensor:
+        env, cfg = self.env, self.cfg
+        action = self.inner(obs)
+        vmax = env.pcfg.max_speed
+        velocity = action_to_velocity(action, env.psi0, vmax).double().numpy()
+        fresh = env.steps == 0  # a new episode: its counts start again
+        self.ticks[fresh] = self.interventions[fresh] = 0.0
+        # The scan each env's history holds was cast this many ticks ago (scans are staggered).
+        age = ((env.steps + env.phase) % env.scan_every) * env.cfg.dt
+        position = env.vehicle.odom_position.numpy()
+        changed = np.zeros(env.batch_size, bool)
+        # A new episode's history holds copies of its first scan until it has filled (the
+        # oldest frame is then that scan, so the interval is the frames actually between).
+        back = np.minimum(np.minimum(cfg.previous_frame, env.pcfg.history - 1),
+                          (env.steps + env.phase) // env.scan_every)
+        for i in range(env.batch_size):
+            scans = history_scans(env.history, i, position[i], int(back[i]))
+            if fresh[i]:
+                self.memory[i].clear()
+            if age[i] == 0 or fresh[i]:  # a new scan this tick
+                self.memory[i].remember(scans.points, position[i], env.steps[i] * env.cfg.dt)
+            scans = scans.with_unseen(self.memory[i].unseen(position[i]))
+            out = shield(velocity[i], env.motion.velocity[i], scans.points, scans.previous, cfg,
+                         offset=scans.offset, dt=back[i] * env.scan_every * env.cfg.dt,
+                         age=age[i])
+            changed[i] = out.intervened
+            velocity[i] = out.command
+        self.ticks += 1.0
+        self.interventions += changed
+        if not changed.any():
+            return action
+        shielded = velocity_to_action(torch.from_numpy(velocity).to(action.dtype), env.psi0, vmax)
+        return torch.where(torch.from_numpy(changed)[:, None], shielded, action)
 
 
 def evaluate(
@@ -88,6 +164,9 @@ def _run_batch(env: NavEnv, controller: Controller | Privileged) -> dict[str, fl
     finished = torch.zeros(b, dtype=torch.bool)
     sums = {"success": 0.0, "collision": 0.0, "timeout": 0.0, "out_of_bounds": 0.0,
             "crossed": 0.0, "mean_speed": 0.0}
+    shielded = isinstance(act, ShieldedController)
+    if shielded:
+        sums["shield_rate"] = 0.0  # the fraction of an episode's ticks the shield changed
     obs = env.reset()
     with torch.inference_mode():
         while not finished.all():
@@ -96,9 +175,14 @@ def _run_batch(env: NavEnv, controller: Controller | Privileged) -> dict[str, fl
             if not result.episodes:
                 continue
             first = ~finished[result.episodes["env"]]
-            for key in sums:
+            for key in sums.keys() - {"shield_rate"}:
                 sums[key] += float(result.episodes[key][first].float().sum())
-            finished[result.episodes["env"][first]] = True
+            ended = result.episodes["env"][first]
+            if shielded:  # counts of the episode just ended (reset at the env's next tick)
+                ids = ended.numpy()
+                sums["shield_rate"] += float((act.interventions[ids]
+                                              / np.maximum(act.ticks[ids], 1.0)).sum())
+            finished[ended] = True
     return sums
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from dnav_ros.eval.scan_sequence import Scan, scan_sequence
+from dnav_ros.navigator.shield import ShieldConfig, history_scans, shield
 from dnav_ros.perception import PerceptionConfig, ScanHistory, observe
 from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
 
@@ -26,6 +27,7 @@ class TickTimes:
     data_process_ms: list[float] = field(default_factory=list)
     action_ms: list[float] = field(default_factory=list)
     total_ms: list[float] = field(default_factory=list)
+    shield_ms: list[float] = field(default_factory=list)  # after the tick, when it runs
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -55,12 +57,15 @@ def run_ticks(
     goal: torch.Tensor,
     on_tick: Callable[[int, Scan, torch.Tensor], None] | None = None,
     backend: str | None = None,
+    shield_cfg: ShieldConfig | None = None,
 ) -> TickTimes:
     """Push one scan and compute one action per tick; time each stage with perf_counter.
-    ``backend``: the perception's implementation (default by device: numba on CPU)."""
+    ``backend``: the perception's implementation (default by device: numba on CPU);
+    ``shield_cfg``: the safety shield on the action as the navigator runs it, timed apart."""
     cfg = policy.perception
     history = ScanHistory(cfg, backend=backend)
     times = TickTimes()
+    stamps: list[float] = []
     final = torch.tensor([True])
     zero = torch.zeros(1, 3)
     with torch.inference_mode():
@@ -75,16 +80,27 @@ def run_ticks(
             times.data_process_ms.append((t1 - t0) * 1e3)
             times.action_ms.append((t2 - t1) * 1e3)
             times.total_ms.append((t2 - t0) * 1e3)
+            velocity = history.ops.action_to_velocity(action, obs.psi0, cfg.max_speed)[0]
+            if shield_cfg is not None:
+                stamps.append(scan.stamp)
+                back = min(shield_cfg.previous_frame, cfg.history - 1, i)
+                t3 = time.perf_counter()
+                scans = history_scans(history, 0, scan.position, back)
+                velocity = torch.from_numpy(shield(
+                    velocity, scan.velocity, scans.points, scans.previous, shield_cfg,
+                    offset=scans.offset, dt=scan.stamp - stamps[i - back]).command)
+                times.shield_ms.append((time.perf_counter() - t3) * 1e3)
             if on_tick is not None:
-                on_tick(i, scan, history.ops.action_to_velocity(action, obs.psi0,
-                                                                cfg.max_speed)[0])
+                on_tick(i, scan, velocity)
     return times
 
 
 def summarise(times: TickTimes, warmup: int) -> dict[str, float]:
     out: dict[str, float] = {}
-    for name in ("data_process_ms", "action_ms", "total_ms"):
+    for name in ("data_process_ms", "action_ms", "total_ms", "shield_ms"):
         values = getattr(times, name)[warmup:]
+        if not values:
+            continue
         out[f"{name}_median"] = round(statistics.median(values), 4)
         out[f"{name}_p99"] = round(percentile(values, 99), 4)
     return out
@@ -101,14 +117,16 @@ def bench_perception(
     drifting machine speed hits both alike, and reports the ratio of the medians."""
     policy, label = open_policy(model)
     goal = torch.tensor([30.0, 0.0, 1.5])
+    shield_cfg = ShieldConfig(max_speed=policy.perception.max_speed)  # the node's default
     paths = (None, "torch") if reference else (None,)
     rounds = REFERENCE_ROUNDS if reference else 1
     times = {path: TickTimes() for path in paths}
     for r in range(rounds):
         for path in paths:
             scans = scan_sequence(points=points, seed=seed + r)
-            block = run_ticks(policy, scans, ticks // rounds + warmup, goal, backend=path)
-            for name in ("data_process_ms", "action_ms", "total_ms"):
+            block = run_ticks(policy, scans, ticks // rounds + warmup, goal, backend=path,
+                              shield_cfg=shield_cfg)
+            for name in ("data_process_ms", "action_ms", "total_ms", "shield_ms"):
                 getattr(times[path], name).extend(getattr(block, name)[warmup:])
     out = {
         "benchmark": "perception",

@@ -47,6 +47,15 @@ class NavigatorConfig:
         "from there, so a cloud waits for perception only, not for the timer phase")
     pose_wait: float = documented(
         0.1, "s, how long a cloud waits for odometry with its stamp before the latest pose is used")
+    shield: bool = documented(
+        True, "filter every command through the safety shield on the raw cloud: the policy's "
+        "command unchanged when the vehicle can still stop short of every point and keeps clear "
+        "of what moves, else the nearest safe velocity, else the brake (docs/shield.md). False: "
+        "the pure policy")
+    shield_config: str = documented(
+        "", "YAML file of the shield's settings (ShieldConfig fields: the vehicle's lag tau, "
+        "acceleration limit max_accel, command latency hold, clearance margin, ...); empty: the "
+        "defaults, which are the simulator's vehicle. Its speed is the node's speed limit")
     threads: int = documented(1, "torch intra-op threads for perception and policy")
     warn_period: float = documented(2.0, "s, minimum period of repeated warnings")
 

@@ -19,6 +19,13 @@ import torch
 
 from dnav_ros import backend as backends
 from dnav_ros.navigator.config import NavigatorConfig
+from dnav_ros.navigator.shield import (
+    ScanMemory,
+    ShieldInfo,
+    history_scans,
+    load_config,
+    shield,
+)
 from dnav_ros.perception import (
     MotionEstimator,
     Observation,
@@ -98,6 +105,8 @@ class TickResult(NamedTuple):
     n_targets: int
     position: np.ndarray | None
     obs: Observation | None  # only when the policy ran
+    policy_velocity: np.ndarray | None = None  # [3] the policy's command, before the shield
+    shield: ShieldInfo | None = None  # what the shield saw and did (when it ran)
 
 
 class NavigatorCore:
@@ -111,6 +120,11 @@ class NavigatorCore:
         self.frames = CloudFrame(cfg)
         self.backend = backends.choose("cpu")  # onboard perception runs on the CPU
         self.history = ScanHistory(self.pcfg, backend=self.backend)
+        self.scan_stamps: deque[float] = deque(maxlen=self.pcfg.history)  # the history's scans
+        self.shield = (load_config(cfg.shield_config, self.speed_limit) if cfg.shield
+                       else None)
+        self.interventions = 0  # ticks whose command the shield changed
+        self.memory = None if self.shield is None else ScanMemory(self.shield)
         # The model's own time constants: it was trained on this estimate (perception/motion.py).
         self.motion = MotionEstimator(
             self.pcfg.velocity_tau, self.pcfg.accel_tau, max_gap=cfg.stale_timeout
@@ -127,8 +141,8 @@ class NavigatorCore:
         self.push_ms = 0.0
 
     def warm_up(self, ticks: int = 3) -> float:
-        """Run perception and policy on a synthetic scan with a throwaway history, so that the
-        first real tick does not pay for compiling the numba kernels (seconds on first use,
+        """Run perception, policy and shield on a synthetic scan with a throwaway history, so
+        that the first real tick does not pay for compiling the numba kernels (seconds on first use,
         cached on disk after that) or TorchScript's first optimisation passes. Returns the
         seconds it took."""
         start = time.perf_counter()
@@ -142,17 +156,26 @@ class NavigatorCore:
                 obs = observe(self.pcfg, history, zero, zero, zero, torch.tensor([[10.0, 0, 0]]),
                               torch.tensor([True]))
                 self.policy.act(obs)
+            if self.shield is not None:
+                shield(np.array([1.0, 0.0, 0.0]), np.zeros(3), scan.numpy(), scan.numpy(),
+                       self.shield, dt=0.1)
         return time.perf_counter() - start
 
     # ------------------------------------------------------------------------------ inputs
     def reset_inputs(self) -> None:
         """Forget all sensor state (a clock jump back: bag loop, simulator restart)."""
-        self.history = ScanHistory(self.pcfg, backend=self.backend)
+        self._restart_history()
         self.motion.reset()
         self.poses.clear()
         self.odom_received = self.cloud_received = None
         self.cloud_stamp = None
         self.pending = None
+
+    def _restart_history(self) -> None:
+        self.history = ScanHistory(self.pcfg, backend=self.backend)
+        self.scan_stamps.clear()
+        if self.memory is not None:
+            self.memory.clear()
 
     def on_odom(
         self,
@@ -176,7 +199,7 @@ class NavigatorCore:
             # Scans on either side of an odometry gap are not differenced (eq. 6) any more than
             # positions are: the history starts again from the next scan, as a new episode's
             # does in the simulator (a sim_bridge puts such a gap between episodes).
-            self.history = ScanHistory(self.pcfg, backend=self.backend)
+            self._restart_history()
         rotation = self.history.ops.quaternion_to_matrix(
             torch.as_tensor(quaternion_xyzw, dtype=torch.float32))
         self.poses.append(Pose(stamp, np.asarray(position, np.float64), rotation))
@@ -234,6 +257,11 @@ class NavigatorCore:
         with torch.inference_mode():
             self.history.push(points[None], None, rotation[None], position[None])
         self.cloud_received, self.cloud_stamp = cloud.received, cloud.stamp
+        self.scan_stamps.append(cloud.stamp)
+        if self.memory is not None:  # the levelled scan just stored, and where it was taken
+            newest = int(self.history.head[0])
+            self.memory.remember(self.history.stored()[0, newest].T.numpy(),
+                                 self.history.positions[0, newest].numpy(), cloud.stamp)
         self.pending = None
         self.push_ms += (time.perf_counter() - t0) * 1e3
 
@@ -271,6 +299,8 @@ class NavigatorCore:
         now: float,
         latency_ms: dict[str, float] | None = None,
         obs: Observation | None = None,
+        policy_velocity: np.ndarray | None = None,
+        shield_info: ShieldInfo | None = None,
     ) -> TickResult:
         def age(received: float | None) -> float | None:
             return None if received is None else now - received
@@ -286,6 +316,8 @@ class NavigatorCore:
             0 if self.targets is None else len(self.targets),
             self.motion.position[0].copy() if self.odom_received is not None else None,
             obs,
+            policy_velocity,
+            shield_info,
         )
 
     def tick(self, now: float) -> TickResult:
@@ -348,7 +380,26 @@ class NavigatorCore:
             reason = "policy returned a non-finite action"
             return self.hold("error", reason, now, latency_ms=latency)
         reason = f"target {self.active + 1}/{len(self.targets)}"
-        return self._result(velocity, "navigating", reason, now, latency, obs)
+        if self.shield is None:
+            return self._result(velocity, "navigating", reason, now, latency, obs)
+        t3 = time.perf_counter()
+        # The history's frames are the pushed scans, newest last in scan_stamps (a new history
+        # holds copies of its first scan: no interval, a static world).
+        stamps = self.scan_stamps
+        back = max(0, min(self.shield.previous_frame, len(stamps) - 1))
+        position = self.motion.position[0]
+        scans = history_scans(self.history, 0, position, back)
+        scans = scans.with_unseen(self.memory.unseen(position))
+        checked = shield(velocity, self.motion.velocity[0], scans.points, scans.previous,
+                         self.shield, offset=scans.offset,
+                         dt=stamps[-1] - stamps[-1 - back] if stamps else 0.0,
+                         age=max(now - self.cloud_received, 0.0))
+        latency["shield_ms"] = (time.perf_counter() - t3) * 1e3
+        if checked.intervened:
+            self.interventions += 1
+            reason += f", shield: {checked.info.reason}"
+        return self._result(checked.command, "navigating", reason, now, latency, obs,
+                            velocity, checked.info)
 
     def _advance(self, position: torch.Tensor) -> None:
         """The way-goal switch of training (advance_target), then the goal-reached latch."""

@@ -36,14 +36,21 @@ differs from it by a yaw only (the goal-aligned frame) works the same, if all in
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from collections import deque
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from dnav_ros.config import ConfigError, from_dict
 from dnav_ros.navigator import kernels as K
+
+if TYPE_CHECKING:
+    from dnav_ros.perception.history import ScanHistory
 
 # What ShieldInfo.reason says, by the kernel's return code.
 REASONS = {K.CLEAR: "clear", K.ADJUSTED: "adjusted", K.NO_SAFE: "no_safe_command",
@@ -55,7 +62,8 @@ class ShieldConfig:
     """The shield's vehicle model, clearance, reach, motion estimate and candidate set.
 
     Defaults: the simulator's vehicle (VehicleConfig: v_max 3 m/s, tau 0.45 s, 6 m/s^2) at the
-    navigator's 20 Hz, and its 0.3 m collision radius (SimConfig.collision_radius)."""
+    navigator's 20 Hz, and its 0.3 m collision radius (SimConfig.collision_radius). The
+    navigator and the evaluation set ``max_speed`` to the model's v_max (:func:`load_config`)."""
 
     # --- The vehicle, as the simulator flies it: a candidate is judged by what the vehicle
     # would do with it, not by the straight line it points along.
@@ -106,6 +114,10 @@ class ShieldConfig:
     coherence: float = 0.8
     min_mover_points: int = 5  # arrived points a bucket needs before it can move (of samples)
     samples: int = 16  # points tested per bucket: the estimate's cost does not grow with density
+    # Scans back the motion estimate compares the current scan with (the perception history's
+    # frames; fewer frames, the oldest). Two at 10 Hz (0.2 s) resolve motion from 0.6 m/s, one
+    # only from 1.2 m/s (match_radius / interval), above medium_dynamic's 0.5-1 m/s movers.
+    previous_frame: int = 2
     mover_horizon: float = 1.0  # s, moving points are extrapolated and avoided this long
     # m/s, the clearance to a moving point grows this much per second of extrapolation: the
     # velocity estimate's error (a bucket's mean displacement over one scan interval).
@@ -124,6 +136,17 @@ class ShieldConfig:
     # (where the static rollouts never look) a scan of N points keeps every (N // this)-th, so
     # the cost stops growing with the scan. Within the static reach every point is kept.
     max_points: int = 8192
+
+    # --- What the sensor saw and no longer sees. A Mid-360 sees nothing below -7 deg, so the
+    # top of an obstacle a little below the vehicle leaves the scan as it comes near (a top
+    # 0.25 m below at 2 m, one 0.1 m below at 0.8 m) and the vehicle skims into it. Points of
+    # the last ``memory_s`` of scans within ``memory_radius`` that now lie below
+    # ``fov_min_deg`` + ``memory_band_deg`` (levelled elevation from the UAV) are kept as
+    # static points; in sight, the current scan speaks for itself.
+    memory_s: float = 1.0
+    memory_radius: float = 2.5  # m, about the static reach at v_max plus a tick's travel
+    fov_min_deg: float = -7.0  # the LiDAR's lowest beam (levelled: the vehicle flies level)
+    memory_band_deg: float = 10.0  # above it too: the vehicle tilts as it accelerates
 
     # --- Candidates, tried nearest to the command first: a fixed set of directions at three
     # speeds (every way out, including back and up/down), the command slowed down along its own
@@ -151,12 +174,15 @@ class ShieldConfig:
             "azimuths": self.azimuths >= 1, "speeds": all(0 < s <= 1 for s in self.speeds),
             "scales": all(0 < s < 1 for s in self.scales), "refine": self.refine >= 0,
             "starts": self.starts >= 1, "cube_side": self.cube_side >= 1,
-            "max_points": self.max_points >= 1,
+            "max_points": self.max_points >= 1, "previous_frame": self.previous_frame >= 1,
             "untrusted_fraction": 0 <= self.untrusted_fraction <= 1,
             "cell": self.cell >= self.clearance,
         }
         bad += [name for name, ok in checks.items() if not ok]
-        finite = all(math.isfinite(v) for v in (*self.elevations_deg, self.horizon, self.radius))
+        bad += [name for name in ("memory_s", "memory_radius", "memory_band_deg")
+                if not getattr(self, name) >= 0]
+        finite = all(math.isfinite(v) for v in (*self.elevations_deg, self.horizon, self.radius,
+                                                 self.fov_min_deg))
         if bad or not finite:
             raise ValueError(f"ShieldConfig: invalid {sorted(set(bad))} in {self}")
 
@@ -238,6 +264,92 @@ class ShieldResult(NamedTuple):
     command: np.ndarray  # [3] float64, m/s, same frame as the input command
     intervened: bool  # False: ``command`` is the input command, unchanged
     info: ShieldInfo
+
+
+def load_config(path: str | Path | None, max_speed: float) -> ShieldConfig:
+    """ShieldConfig from a YAML file of its fields (None or "": the defaults), flying at
+    ``max_speed`` -- the model's v_max or the navigator's lower cap, never a value of its own:
+    the file may not set it."""
+    values: dict[str, Any] = {}
+    if path:
+        import yaml
+
+        values = yaml.safe_load(Path(path).read_text()) or {}
+        if not isinstance(values, dict):
+            raise ConfigError(f"{path}: expected a mapping of ShieldConfig fields")
+        if "max_speed" in values:
+            raise ConfigError(f"{path}: max_speed is the model's v_max (or the node's "
+                              "speed_cap), not a shield setting")
+    return dataclasses.replace(from_dict(ShieldConfig, values, where=str(path or "")),
+                               max_speed=max_speed)
+
+
+class ScanMemory:
+    """The recent scans of one vehicle in world coordinates, for what is now out of sight
+    (``ShieldConfig.memory_s``): :meth:`remember` each new scan, :meth:`unseen` each tick."""
+
+    def __init__(self, cfg: ShieldConfig) -> None:
+        self.cfg = cfg
+        self.frames: deque[tuple[float, np.ndarray]] = deque()
+
+    def clear(self) -> None:
+        self.frames.clear()
+
+    def remember(self, points: np.ndarray, position: Any, stamp: float) -> None:
+        """A new scan [N,3], levelled and relative to the UAV at ``position`` [3] (world) when
+        it was taken at ``stamp`` (s); scans more than ``memory_s`` older are forgotten."""
+        near = np.einsum("ij,ij->i", points, points) < self.cfg.memory_radius ** 2
+        world = points[near] + np.asarray(_numpy(position), np.float32).reshape(3)
+        self.frames.append((stamp, world))
+        while self.frames and stamp - self.frames[0][0] > self.cfg.memory_s:
+            self.frames.popleft()
+
+    def unseen(self, position: Any) -> np.ndarray:
+        """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
+        memory radius and below the sensor's lowest beam plus the band (all but the newest
+        scan, which is the current one)."""
+        if len(self.frames) < 2:
+            return np.empty((0, 3), np.float32)
+        cfg = self.cfg
+        rel = np.concatenate([world for _, world in list(self.frames)[:-1]]) - np.asarray(
+            _numpy(position), np.float32).reshape(3)
+        horizontal = np.hypot(rel[:, 0], rel[:, 1])
+        below = rel[:, 2] < horizontal * math.tan(math.radians(cfg.fov_min_deg
+                                                              + cfg.memory_band_deg))
+        near = horizontal ** 2 + rel[:, 2] ** 2 < cfg.memory_radius ** 2
+        return rel[below & near]
+
+
+class Scans(NamedTuple):
+    """The shield's clouds, as :func:`shield` takes them."""
+
+    points: np.ndarray  # [N,3] the current scan, levelled, relative to the UAV now
+    previous: np.ndarray  # [M,3] an earlier scan, levelled, relative to the UAV then
+    offset: np.ndarray  # [3] m, where the earlier scan was taken relative to the UAV now
+
+    def with_unseen(self, unseen: np.ndarray) -> Scans:
+        """Remembered points now out of sight [M,3] (relative to the UAV now) joined to both
+        scans: static, where they are in one they are in the other."""
+        if not len(unseen):
+            return self
+        return Scans(np.concatenate((self.points, unseen)),
+                     np.concatenate((self.previous, unseen - self.offset)), self.offset)
+
+
+def history_scans(history: ScanHistory, env: int, position: Any, frame: int) -> Scans:
+    """The current scan and the one ``frame`` scans back (at most the oldest) of env ``env``
+    of a perception history, for the UAV at ``position`` [3] (world, m) now: eq. 3's shift
+    applied to the current scan, and the earlier one's offset. A history just (re)started
+    holds copies of its first scan, which the motion estimate reads as a static world.
+    Padding columns sit at a sentinel far beyond ``radius``, so they are never used."""
+    order = history.order()[env]
+    stored = history.stored()[env]
+    positions = history.positions[env]
+    now = np.asarray(_numpy(position), np.float32).reshape(3)
+    current, earlier = int(order[0]), int(order[min(frame, len(order) - 1)])
+    points = stored[current].T.numpy() + (positions[current].numpy() - now)
+    previous = np.ascontiguousarray(stored[earlier].T.numpy())
+    return Scans(points, previous, positions[earlier].numpy() - now)
 
 
 def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:

@@ -58,6 +58,7 @@ class NavigatorNode(Node):
         self.cloud_in: float | None = None  # perf_counter at the last cloud callback's entry
         self.cloud_to_cmd_ms: float | None = None  # that callback -> its cmd_vel published
         self.ticks = 0
+        self.shield_log = (self._now(), 0, 0)  # when the shield's counter was last logged
         self.get_logger().info(
             f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
         )
@@ -65,6 +66,10 @@ class NavigatorNode(Node):
             self.get_logger().info(
                 f"speed capped at {self.core.speed_limit} m/s (speed_cap), below the model's "
                 f"v_max of {policy.perception.max_speed} m/s")
+        if self.core.shield is None:
+            self.get_logger().info("shield off: the policy's commands are published unfiltered")
+        else:
+            self.get_logger().info(f"shield on: {self.core.shield}")
         self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
 
     # ------------------------------------------------------------------------ helpers
@@ -151,6 +156,7 @@ class NavigatorNode(Node):
         if from_input and self.cloud_in is not None and self.cfg.tick_source == "timer":
             self.cloud_to_cmd_ms = (time.perf_counter() - self.cloud_in) * 1e3
         self.ticks += 1
+        self._log_shield(now)
         if result.state != "navigating":
             self._warn(f"holding still ({result.state}): {result.reason}")
         try:
@@ -187,9 +193,44 @@ class NavigatorNode(Node):
             hardware_id=self.get_fully_qualified_name(),
             values=[KeyValue(key=k, value=v) for k, v in values.items()],
         )
-        array = DiagnosticArray(status=[status])
+        array = DiagnosticArray(status=[status, self._shield_status(result)])
         array.header.stamp = stamp
         self.status_pub.publish(array)
+
+    def _shield_status(self, result: TickResult) -> DiagnosticStatus:
+        """The shield's part of ``~/status``: whether it changed this tick's command, why, the
+        policy's command beside the one sent, and the running count."""
+        name, hw = "navigator: shield", self.get_fully_qualified_name()
+        if self.core.shield is None:
+            return DiagnosticStatus(level=DiagnosticStatus.OK, name=name, message="off",
+                                    hardware_id=hw)
+        info, policy = result.shield, result.policy_velocity
+        changed = info is not None and info.reason != "clear"
+        values = {"interventions": str(self.core.interventions), "ticks": str(self.ticks)}
+        if info is not None and policy is not None:
+            values.update({
+                "intervened": str(changed).lower(),
+                "policy_velocity": ",".join(f"{v:.3f}" for v in policy),
+                "points": str(info.points), "moving_points": str(info.moving),
+                "nearest_m": f"{info.nearest_m:.3f}",
+                "violation_s": f"{info.violation_s:.2f}",
+            })
+        level = DiagnosticStatus.WARN if changed else DiagnosticStatus.OK
+        message = info.reason if info is not None else "idle"
+        return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hw,
+                                values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def _log_shield(self, now: float) -> None:
+        """Every 10 s in which the shield changed a command: how often, so that a pilot sees
+        it working."""
+        since, ticks, count = self.shield_log
+        if 0.0 <= now - since < 10.0:
+            return
+        if now > since and self.core.interventions > count:  # not after a clock jump back
+            self.get_logger().info(
+                f"shield: changed {self.core.interventions - count} of {self.ticks - ticks} "
+                f"commands in the last {now - since:.0f} s ({self.core.interventions} in all)")
+        self.shield_log = (now, self.ticks, self.core.interventions)
 
     def _publish_debug(self, result: TickResult, stamp: Time, frame: str) -> None:
         """Depth grid and salient bins, only while someone listens (they cost tick time)."""

@@ -87,6 +87,11 @@ class TrainConfig:
     dagger_updates_per_label: float = 2.0
     dagger_batch: int = 512
     dagger_learning_rate: float = 3e-4
+    # Labels the buffer holds before the first fit (and before fits are owed; again after a
+    # resume, whose buffer starts empty). Every env resets together, so the first ticks'
+    # labels all come from the first seconds of episodes: fitting a trained student on those
+    # alone pulls it toward take-off states and away from everything else it had learnt.
+    dagger_warmup_labels: int = 0
     # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
     # with the visible radius = the student's sensing radius).
     expert: str = ""
@@ -115,6 +120,8 @@ class TrainConfig:
             raise ValueError("envs * rollouts must be divisible by mini_batches")
         if self.dagger_batch < 1 or self.dagger_updates_per_label < 0:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
+        if self.dagger_warmup_labels > self.dagger_buffer:
+            raise ValueError("TrainConfig: dagger_warmup_labels must fit in dagger_buffer")
         if self.dagger_near_weight < 0 or self.dagger_near_distance <= 0:
             raise ValueError("TrainConfig: dagger_near_weight >= 0, dagger_near_distance > 0")
         if self.exploration_std < 0:

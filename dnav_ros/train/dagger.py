@@ -7,7 +7,8 @@ labels), else by the student's mean action; every visited state is labelled with
 action and stored in a bounded ring buffer (float16 observations: depths and point
 coordinates of at most a few metres keep ~3 significant digits, far below the LiDAR's noise),
 and the actor mean is fitted to the labels by a weighted MSE (labels near obstacles may weigh
-more: :func:`label_weights`), ``dagger_updates_per_label`` sampled labels per collected one.
+more: :func:`label_weights`), ``dagger_updates_per_label`` sampled labels per collected one,
+once the buffer holds ``dagger_warmup_labels``.
 The critic is left alone here: the PPO stage that follows warms it up with the actor frozen
 (``--critic-warmup-steps``).
 
@@ -253,7 +254,8 @@ def imitate(
                                                  < beta(tcfg, counters["labels"]))
                 counters["step"] += 1
                 counters["labels"] += tcfg.envs
-                counters["owed"] += tcfg.envs * tcfg.dagger_updates_per_label
+                if buffer.size >= tcfg.dagger_warmup_labels:
+                    counters["owed"] += tcfg.envs * tcfg.dagger_updates_per_label
                 if counters["step"] % tcfg.rollouts == 0:
                     with split("update"):
                         _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
