@@ -180,3 +180,25 @@ def test_a_mixture_needs_an_even_split(stage):
                     mini_batches=1, dagger_batch=8)
     TrainConfig(stage=stage, scenario="dense_static,medium_dynamic", envs=8, rollouts=16,
                 mini_batches=1, dagger_batch=8)
+
+
+def test_no_fit_before_the_buffer_holds_the_warm_up_labels(tmp_path):
+    """dagger_warmup_labels: the student is not fitted (nor owed fits) until the buffer holds
+    that many labels; then it is."""
+    from dnav_ros.train.dagger import imitate
+
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text("name: tiny\nhorizon: 10\nworld:\n  n_static: 0\n")
+    with pytest.raises(ValueError, match="warmup"):
+        TrainConfig(stage="imitate", dagger_buffer=100, dagger_warmup_labels=200)
+    mse = {}
+    for warmup in (0, 96, 200):
+        tcfg = TrainConfig(stage="imitate", scenario=str(scenario), envs=4, timesteps=24,
+                           rollouts=4, mini_batches=4, dagger_buffer=200, dagger_batch=8,
+                           log_seconds=0.0, dagger_beta_labels=0, compile=False,
+                           dagger_warmup_labels=warmup)
+        imitate(tcfg, tmp_path / f"run{warmup}")
+        lines = (tmp_path / f"run{warmup}" / "progress.jsonl").read_text().splitlines()
+        mse[warmup] = [json.loads(x)["imitation_mse"] for x in lines]
+    assert np.isfinite(mse[0][4]) and np.isfinite(mse[96][-1])  # fits every 4 ticks
+    assert np.isnan(mse[96][-2]) and all(np.isnan(x) for x in mse[200])
