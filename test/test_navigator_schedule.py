@@ -34,6 +34,20 @@ def test_every_cloud_at_the_rate_drives_a_tick_and_the_timer_stays_out() -> None
     assert after_first.count("cloud") == 39 and after_first.count("timer") == 0
 
 
+def test_a_late_cloud_does_not_cost_the_next_one_its_tick() -> None:
+    """Clouds at the rate, every fifth delivered up to 25 ms late (a loaded host): the cloud
+    after a late one is less than 0.9 periods behind it, and still ticks at once."""
+    for late in (0.006, 0.012, 0.02, 0.025):
+        clouds = list(0.02 + PERIOD * np.arange(40))
+        for k in range(3, 40, 5):
+            clouds[k] += late
+        ticks = run(TickSchedule(NavigatorConfig()), clouds, 2.0)
+        assert [t for t, k in ticks if k == "cloud"] == clouds, late
+        timer = [t for t, k in ticks if k == "timer" and t > clouds[0]]
+        # A cloud later than the grace (0.25 periods) has the fallback tick before it.
+        assert len(timer) == (0 if late < 0.25 * PERIOD else 8), late
+
+
 def test_slower_clouds_are_acted_on_at_once_with_timer_ticks_between() -> None:
     """A 10 Hz Mid-360 under a 20 Hz node: a tick at each cloud, one timer tick a grace of
     1.25 periods after it, and so 20 ticks a second."""

@@ -18,7 +18,8 @@ from dnav_ros.navigator.config import NavigatorConfig
 
 CHECKS_PER_PERIOD = 4
 CLOUD_GRACE = 1.25  # periods from a cloud tick to the fallback timer tick
-CLOUD_SPACING = 0.9  # periods at least between two cloud ticks
+CLOUD_SPACING = 0.9  # periods at least between two cloud ticks' slots
+CLOUD_LATE = 0.5  # periods a cloud tick may come late and still count from its due slot
 ODOM_WATCHDOG = 1.5  # odom mode: periods without odometry before the timer ticks
 TIMER_SLACK = 1e-4  # s: a check this close to the due time ticks (timer jitter)
 NOT_READY = ("no_goal", "no_odometry", "no_cloud")  # odom mode: no first command yet
@@ -34,6 +35,7 @@ class TickSchedule:
         self.last_tick: float | None = None
         self.last_tick_from_input = False
         self.next_due: float | None = None
+        self.cloud_slot: float | None = None  # when the last cloud tick was due (see on_input)
         self.commanded = False  # a command has gone out (see publishes)
 
     def on_input(self, now: float, odometry: bool, pushed: bool) -> bool:
@@ -45,10 +47,19 @@ class TickSchedule:
             # Not twice within one period after another cloud tick (caps the rate for clouds
             # faster than rate_hz), but always after a timer tick: that one ran without this
             # cloud, and waiting for the next timer tick would lock the ticks into the wrong
-            # phase (measured: 40 ms latency).
+            # phase (measured: 40 ms latency). The spacing counts from the last cloud tick's
+            # slot, not its arrival: a cloud that came late (delivery or the host's scheduling,
+            # up to CLOUD_LATE periods) counts from when it was due, one period after the slot
+            # before (also when the fallback timer ticked while it was late), so the next cloud
+            # on time is not refused and left to the fallback timer 1.25 periods on (measured:
+            # p99 24-39 ms on a loaded 2-core machine).
+            follows_cloud = self.cloud_slot is not None and self.last_tick_from_input
             due = pushed and self.cfg.tick_on_cloud and not (
-                self.last_tick is not None and self.last_tick_from_input
-                and now - self.last_tick < CLOUD_SPACING * self.cfg.period)
+                follows_cloud and now - self.cloud_slot < CLOUD_SPACING * self.cfg.period)
+            if due:
+                period = self.cfg.period
+                self.cloud_slot = now if self.cloud_slot is None else min(
+                    now, max(self.cloud_slot + period, now - CLOUD_LATE * period))
         if due:
             self._book(now, from_input=True)
         return due

@@ -9,6 +9,7 @@ docs/nodes.md.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Sequence
@@ -49,8 +50,11 @@ class NavigatorNode(Node):
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
         self.depth_pub = self.create_publisher(Image, "~/depth", 1)
         self.bins_pub = self.create_publisher(MarkerArray, "~/salient_bins", 1)
-        self.create_subscription(PointCloud2, "cloud", self._on_cloud, qos_profile_sensor_data)
+        # Odometry before the cloud: the executor runs ready subscriptions in the order they were
+        # created, and a cloud taken before the odometry sent with it waits (pending) for the
+        # odometry callback, one executor round later.
         self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
+        self.create_subscription(PointCloud2, "cloud", self._on_cloud, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
         self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
         self.timer = self.create_timer(self.schedule.check_period, self._on_timer)
@@ -71,6 +75,11 @@ class NavigatorNode(Node):
         else:
             self.get_logger().info(f"shield on: {self.core.shield}")
         self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
+        # What start-up allocated (torch, numba, rclpy, the model: ~265k objects) stays for the
+        # node's life: out of the collector's reach, a full collection during a tick takes
+        # ~0.01 ms instead of 120-180 ms (measured on this 2-core machine).
+        gc.collect()
+        gc.freeze()
 
     # ------------------------------------------------------------------------ helpers
     def _now(self) -> float:
