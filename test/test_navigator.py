@@ -334,13 +334,17 @@ def test_the_shield_parameter_and_its_status(ros, model, shield):
     assert ros.spin_until(commanded, 10.0)
     cmd = next(c for c in rig.cmds if rig.state_at(c.header.stamp) == "navigating").twist.linear
     assert ros.spin_until(lambda: bool(shield_status))
-    last = shield_status[-1]
+
+    def acted() -> dict[str, str] | None:  # the first status of a tick the shield changed
+        return next(({kv.key: kv.value for kv in s.values} for s in shield_status
+                     if any(kv.key == "intervened" and kv.value == "true" for kv in s.values)),
+                    None)
+
     if shield:
         assert cmd.x < 3.0 - 0.5
-        values = {kv.key: kv.value for kv in last.values}
-        assert ros.spin_until(lambda: int({kv.key: kv.value for kv in shield_status[-1].values}
-                                            ["interventions"]) > 0)
-        assert values["policy_velocity"].startswith("3.000")
+        assert ros.spin_until(lambda: acted() is not None)
+        values = acted()
+        assert values["policy_velocity"].startswith("3.000") and int(values["interventions"]) > 0
     else:
         assert (cmd.x, cmd.y, cmd.z) == (3.0, 0.0, 0.0)
-        assert last.message == "off"
+        assert shield_status[-1].message == "off" and acted() is None
