@@ -89,8 +89,11 @@ def flight(model, tmp_path_factory):
             node.create_subscription(String, "/sim_bridge/episode",
                                      lambda m: episodes.append(json.loads(m.data)), LATCHED)
             # The recorder is up first; the bridge starts flying once the navigator is connected.
+            # The pure policy (shield off): the flight is compared tick for tick with the
+            # simulator's own closed loop of the same policy.
             nav = dnav_process(["run", "navigator", "--ros-args", "-p", f"model:={model}",
-                                "-p", "use_sim_time:=true", "-p", "tick_source:=odom"], DOMAIN)
+                                "-p", "use_sim_time:=true", "-p", "tick_source:=odom",
+                                "-p", "shield:=false"], DOMAIN)
             procs.append(nav)
             # The bridge starts flying once the navigator listens; the recorder must already
             # hear the navigator's commands then (the lock-step flight outruns discovery).
@@ -179,7 +182,7 @@ def test_bag_replay_into_navigator_reproduces_cmd_vel(flight):
     with RosHarness(DOMAIN) as ros:
         nav = ros.add(NavigatorNode(context=ros.context, parameter_overrides=[
             Parameter("model", value=flight["model"]), Parameter("use_sim_time", value=True),
-            Parameter("tick_source", value="odom")]))
+            Parameter("tick_source", value="odom"), Parameter("shield", value=False)]))
         node = ros.node("replayer")
         node.create_subscription(
             TwistStamped, "/cmd_vel",

@@ -50,11 +50,13 @@ class NavigatorNode(Node):
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
         self.depth_pub = self.create_publisher(Image, "~/depth", 1)
         self.bins_pub = self.create_publisher(MarkerArray, "~/salient_bins", 1)
-        # Odometry before the cloud: the executor runs ready subscriptions in the order they were
-        # created, and a cloud taken before the odometry sent with it waits (pending) for the
-        # odometry callback, one executor round later.
-        self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
+        # The cloud before the odometry: the executor serves ready subscriptions in the order
+        # they were created, and in lock-step (tick_source odom) the odometry's tick must see
+        # the cloud of its own step. (Odometry first saved a timer-mode cloud that came before
+        # its odometry one executor round, 0.6-1.3 ms in 3-19 % of bench node's samples, and
+        # made every lock-step tick fly on the previous scan.)
         self.create_subscription(PointCloud2, "cloud", self._on_cloud, qos_profile_sensor_data)
+        self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
         self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
         self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
         self.timer = self.create_timer(self.schedule.check_period, self._on_timer)
