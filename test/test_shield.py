@@ -448,3 +448,16 @@ def test_the_memory_holds_only_what_is_out_of_sight_and_recent():
     np.testing.assert_allclose(memory.unseen((0.5, 0.0, 1.0)), [[0.5, 0.0, -0.5]], atol=1e-6)
     memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.7)  # 0.7 s later
     assert len(memory.unseen((0.5, 0.0, 1.0))) == 0
+
+
+def test_a_simulated_flight_gives_the_navigator_the_simulated_vehicles_shield(tmp_path):
+    """dnav demo-flight writes the shield settings of the scenario's vehicle for the navigator
+    (the forest's: 0.5 s lag, 4 m/s^2, 100 ms of command delay on the hold), which load back
+    as the evaluation's shield for that vehicle."""
+    from dnav_ros.eval.evaluate import scenario_for_eval, vehicle_shield
+    from dnav_ros.navigator.shield import load_config
+    from dnav_ros.nodes.demo_flight import shield_file
+
+    cfg = load_config(shield_file("forest", 3.0, tmp_path), 3.0)
+    assert cfg == vehicle_shield(scenario_for_eval("forest"), 3.0)
+    assert (cfg.tau, cfg.max_accel, cfg.hold) == (0.5, 4.0, 0.2)

@@ -81,6 +81,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     d.add_argument("--real-time", action="store_true",
                    help="the simulator on the wall clock instead of lock-step with the navigator")
     d.add_argument("--layout", default="xyz", help="cloud layout: xyz, livox, fastlio")
+    d.add_argument("--shield", action=argparse.BooleanOptionalAction, default=True,
+                   help="the navigator's safety shield, set for the scenario's vehicle "
+                   "(--no-shield: the pure policy)")
     d.set_defaults(func=_demo_flight)
 
 
@@ -142,6 +145,6 @@ def _demo_flight(args: argparse.Namespace) -> int:
     from dnav_ros.nodes.demo_flight import demo_flight
 
     result = demo_flight(args.scenario, args.seed, args.model, args.out, args.horizon,
-                         args.timeout, args.bag, args.real_time, args.layout)
+                         args.timeout, args.bag, args.real_time, args.layout, args.shield)
     print(json.dumps(result))
     return 0 if result.get("outcome") else 1

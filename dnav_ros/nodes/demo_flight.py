@@ -30,13 +30,29 @@ def node_command(node: str, *params: str) -> list[str]:
     return args
 
 
+def shield_file(scenario: str, max_speed: float, folder: Path) -> Path:
+    """The navigator's shield settings for the simulated vehicle, as a builder would write
+    them for theirs (:func:`~dnav_ros.eval.evaluate.vehicle_shield`), in ``folder``."""
+    import yaml
+
+    from dnav_ros.config import to_dict
+    from dnav_ros.eval.evaluate import vehicle_shield
+    from dnav_ros.sim.config import load_scenario
+
+    values = to_dict(vehicle_shield(load_scenario(scenario), max_speed))
+    del values["max_speed"]  # the navigator's speed limit
+    path = folder / "shield.yaml"
+    path.write_text(yaml.safe_dump(values))
+    return path
+
+
 RECORDED_TOPICS = ("/cloud", "/odom", "/goal", "/waypoints", "/cmd_vel", "/clock",
                    "/sim_bridge/episode", "/sim_bridge/obstacles")
 
 
 def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: int,
                 timeout: float, bag: str | None = None, real_time: bool = False,
-                layout: str = "xyz") -> dict:
+                layout: str = "xyz", shield: bool = True) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.executors import SingleThreadedExecutor
@@ -47,10 +63,13 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
 
     isolate_dds()
     policy, label = open_policy(model)
-    traj_file = Path(tempfile.mkdtemp(prefix="dnav-demo-")) / "episode.npz"
+    work = Path(tempfile.mkdtemp(prefix="dnav-demo-"))
+    traj_file = work / "episode.npz"
     env = dict(os.environ)
     nav_cmd = node_command(
-        "navigator", f"model:={policy.path}", "use_sim_time:=true", "tick_source:=odom")
+        "navigator", f"model:={policy.path}", "use_sim_time:=true", "tick_source:=odom",
+        f"shield:={str(shield).lower()}",
+        f"shield_config:={shield_file(scenario, policy.perception.max_speed, work)}")
     nav = subprocess.Popen([*nav_cmd, "--log-level", "warn"], env=env)
     recorder = None
     if bag:
@@ -74,11 +93,17 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
     ticks: dict[str, list[float]] = {"perception_ms": [], "policy_ms": [], "push_ms": []}
     episode: list[dict] = []
 
+    interventions = [0]
+
     def on_status(msg: DiagnosticArray) -> None:
         values = {kv.key: kv.value for kv in msg.status[0].values}
         if values.get("state") == "navigating":
             for key, store in ticks.items():
                 store.append(float(values[key]))
+        for status in msg.status[1:]:  # the shield's: its running count
+            counted = {kv.key: kv.value for kv in status.values}.get("interventions")
+            if counted is not None:
+                interventions[0] = int(counted)
 
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -115,7 +140,8 @@ def demo_flight(scenario: str, seed: int, model: str | None, out: str, horizon: 
     record = episode[-1] if episode else json.loads(str(data["record"]))
     png = plot_trajectory(data, record, out, label)
     timing = {f"{k}_median": round(statistics.median(v), 3) for k, v in ticks.items() if v}
-    return {**record, "model": label, "wall_s": round(wall, 2), "png": str(png), **timing}
+    return {**record, "model": label, "wall_s": round(wall, 2), "png": str(png),
+            "shield": shield, "shield_interventions": interventions[0], **timing}
 
 
 def plot_trajectory(data: np.lib.npyio.NpzFile, record: dict, out: str | Path, label: str
