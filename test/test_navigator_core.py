@@ -355,11 +355,10 @@ def test_the_shield_passes_a_command_in_open_space_unchanged(policy):
     np.testing.assert_array_equal(result.velocity, result.policy_velocity)
 
 
-def test_the_shield_sees_what_moves_between_remembered_scans(policy):
+def test_the_shield_sees_what_moves_between_the_historys_scans(policy):
     """A face coming head-on at 2 m/s over three 10 Hz scans: the shield's motion estimate,
-    run on the newest scan and the oldest remembered one (less than its baseline back) with
-    their stamps' interval, takes its points as moving; the same face standing still moves
-    nothing."""
+    run on the history's current scan and the one two back with their stamps' interval,
+    takes its points as moving; the same face standing still moves nothing."""
     for speed, moving in ((2.0, True), (0.0, False)):
         core = make_core(policy)
         fixed_policy(core, [0.0, 0.0, 0.0])

@@ -123,14 +123,13 @@ def closed_loop(world: World, command, p0, v0, duration: float, shielded: bool =
         taken, where, points = scans[-1]
         wanted = np.asarray(command(p), float)
         if shielded:
-            if memory:  # as the navigator runs it: the memory's view
-                view = remembered.view(points + (where - p), p, taken)
-            else:
-                before, there, previous = scans[max(len(scans) - 1 - back, 0)]
-                view = Scans(points + (where - p), previous, there - p, taken - before)
+            before, there, previous = scans[max(len(scans) - 1 - back, 0)]
+            view = Scans(points + (where - p), previous, there - p)
+            if memory:
+                view = view.with_unseen(remembered.unseen(p))
             extra = {}
-            if view.dt > 0:
-                extra = dict(previous=view.previous, offset=view.offset, dt=view.dt)
+            if len(scans) > back:
+                extra = dict(previous=view.previous, offset=view.offset, dt=taken - before)
             out, intervened, _ = shield(wanted, v, view.points, cfg=cfg, age=t - taken,
                                         **extra)
             changed += intervened
@@ -387,28 +386,23 @@ def test_config_is_checked():
     assert dataclasses.replace(DEFAULT, max_speed=2.0).candidates().max() == pytest.approx(2.0)
 
 
-def test_the_current_scan_is_shifted_to_the_uav_now_and_the_earlier_one_is_the_baselines():
-    """Eq. 3's shift: a point seen 2 m ahead from x = 0, the UAV now at x = 0.5, is 1.5 m
-    ahead. The memory's earlier scan is the newest one at least motion_baseline older than
-    the current (the oldest while it holds less), with its offset and interval."""
-    from dnav_ros.navigator.shield import current_scan
+def test_history_scans_shift_the_current_scan_to_the_uav_now_and_offset_the_earlier():
+    """Eq. 3's shift: a point seen 2 m ahead from x = 0, the UAV now at x = 0.5, is 1.5 m ahead;
+    the scan two back, taken from x = -0.5, keeps its coordinates with offset -1 m."""
+    from dnav_ros.navigator.shield import history_scans
     from dnav_ros.perception import PerceptionConfig, ScanHistory
 
     history = ScanHistory(PerceptionConfig(history=3))
-    memory = ScanMemory(dataclasses.replace(DEFAULT, motion_baseline=0.2))
-    scan = torch.tensor([[[2.0, 0.0, 0.5], [0.0, 3.0, 0.5]]])  # above the beam's band
-    for k, x in enumerate((-0.5, -0.25, 0.0, 0.25)):
-        history.push(scan, None, torch.eye(3)[None], torch.tensor([[x, 0.0, 1.0]]))
-        memory.remember(current_scan(history, 0, [x, 0.0, 1.0]), [x, 0.0, 1.0], 0.1 * k)
-        current = current_scan(history, 0, [x + 0.5, 0.0, 1.0])
-        np.testing.assert_allclose(current, [[1.5, 0, 0.5], [-0.5, 3, 0.5]], atol=1e-6)
-        view = memory.view(current, [x + 0.5, 0.0, 1.0], 0.1 * k)
-        back = min(k, 2)  # 0.2 s back, fewer at first
-        assert view.dt == pytest.approx(0.1 * back)
-        if back:
-            np.testing.assert_allclose(view.offset, [-0.5 - 0.25 * back, 0.0, 0.0], atol=1e-6)
-            np.testing.assert_allclose(view.previous, [[2.0, 0, 0.5], [0, 3, 0.5]], atol=1e-6)
-        np.testing.assert_allclose(view.points, current)  # nothing lies below the beam here
+    for x in (-0.5, -0.25, 0.0):
+        history.push(torch.tensor([[[2.0, 0.0, 0.0], [0.0, 3.0, 0.0]]]), None,
+                     torch.eye(3)[None], torch.tensor([[x, 0.0, 1.0]]))
+    scans = history_scans(history, 0, [0.5, 0.0, 1.0], frame=2)
+    np.testing.assert_allclose(scans.points, [[1.5, 0, 0], [-0.5, 3, 0]], atol=1e-6)
+    np.testing.assert_allclose(scans.previous, [[2.0, 0, 0], [0.0, 3, 0]], atol=1e-6)
+    np.testing.assert_allclose(scans.offset, [-1.0, 0.0, 0.0], atol=1e-6)
+    # More frames back than the history holds: the oldest.
+    np.testing.assert_allclose(history_scans(history, 0, [0.5, 0, 1], 9).offset, [-1.0, 0, 0],
+                               atol=1e-6)
 
 
 def test_the_shield_settings_file_is_the_defaults_and_the_speed_is_the_models(tmp_path):
@@ -444,19 +438,26 @@ def test_an_obstacle_top_that_drops_out_of_sight_is_remembered(memory):
         assert out["nearest"] < DEFAULT.collision_radius, out
 
 
-def test_the_memory_adds_only_what_is_out_of_sight_seen_from_near_and_recent():
-    memory = ScanMemory(dataclasses.replace(DEFAULT, memory_s=0.5, motion_baseline=0.1))
+def test_the_memory_holds_only_what_is_out_of_sight_and_recent():
+    memory = ScanMemory(dataclasses.replace(DEFAULT, memory_s=0.5))
     below = np.array([[1.0, 0.0, -0.5]], np.float32)  # -27 deg from where it was seen
     level = np.array([[1.0, 0.0, 0.2]], np.float32)  # in sight: the current scan has it
-    far = np.array([[3.0, 0.0, -1.0]], np.float32)  # seen from beyond memory_radius
-    memory.remember(np.concatenate((below, level, far)), (0.0, 0.0, 1.0), 0.0)
-    none = np.empty((0, 3), np.float32)
-    memory.remember(none, (0.5, 0.0, 1.0), 0.1)
-    view = memory.view(none, (0.5, 0.0, 1.0), 0.1)
-    np.testing.assert_allclose(view.points, [[0.5, 0.0, -0.5]], atol=1e-6)
-    np.testing.assert_allclose(view.previous[-1:], [[1.0, 0.0, -0.5]], atol=1e-6)  # static
-    assert view.dt == pytest.approx(0.1)
-    memory.remember(none, (0.5, 0.0, 1.0), 0.7)  # 0.7 s later: forgotten
-    assert len(memory.view(none, (0.5, 0.0, 1.0), 0.7).points) == 0
-    memory.remember(below, (0.0, 0.0, 1.0), 0.2)  # the clock went back: a new memory
-    assert len(memory.frames) == 1
+    memory.remember(np.concatenate((below, level)), (0.0, 0.0, 1.0), 0.0)
+    assert len(memory.unseen((0.0, 0.0, 1.0))) == 0  # the newest scan is the current one
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.1)
+    np.testing.assert_allclose(memory.unseen((0.5, 0.0, 1.0)), [[0.5, 0.0, -0.5]], atol=1e-6)
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.7)  # 0.7 s later
+    assert len(memory.unseen((0.5, 0.0, 1.0))) == 0
+
+
+def test_a_simulated_flight_gives_the_navigator_the_simulated_vehicles_shield(tmp_path):
+    """dnav demo-flight writes the shield settings of the scenario's vehicle for the navigator
+    (the forest's: 0.5 s lag, 4 m/s^2, 100 ms of command delay on the hold), which load back
+    as the evaluation's shield for that vehicle."""
+    from dnav_ros.eval.evaluate import scenario_for_eval, vehicle_shield
+    from dnav_ros.navigator.shield import load_config
+    from dnav_ros.nodes.demo_flight import shield_file
+
+    cfg = load_config(shield_file("forest", 3.0, tmp_path), 3.0)
+    assert cfg == vehicle_shield(scenario_for_eval("forest"), 3.0)
+    assert (cfg.tau, cfg.max_accel, cfg.hold) == (0.5, 4.0, 0.2)

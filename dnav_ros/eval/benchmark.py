@@ -27,6 +27,7 @@ from dnav_ros.eval.evaluate import (
     scenario_for_eval,
 )
 from dnav_ros.eval.plots import table_figure
+from dnav_ros.navigator.shield import ShieldConfig
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.policy.export import load_policy, model_fingerprint, resolve_model
 from dnav_ros.sim.config import SimConfig
@@ -65,7 +66,14 @@ class Row:
             spec = f"variant:{self.variant}"
         else:
             spec = self.model or f"baseline:{self.baseline}"
-        return spec + " + shield" if self.shield else spec
+        return f"{spec} + shield {shield_fingerprint()}" if self.shield else spec
+
+
+def shield_fingerprint() -> str:
+    """The first 8 hex digits of the SHA-256 of the shield's default settings: a shield row
+    measured with other settings is not shown as today's."""
+    text = json.dumps(to_dict(ShieldConfig()), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
 def protocol() -> list[Row]:
@@ -211,7 +219,7 @@ def run_row(row: Row, episodes: int, seeds: list[int],
 
 
 def fmt(result: dict, key: str) -> str:
-    if result["status"] != "measured":
+    if result["status"] != "measured" or key not in result:
         return "—"
     return f"{result[key]['mean']:.2f} ± {result[key]['std']:.2f}"
 
@@ -220,10 +228,10 @@ def write_markdown(results: list[dict], path: Path) -> None:
     """The tables as Markdown at ``path``, a success-rate figure per table beside it
     (``<stem>_table_<I|II|III>.png``), the hand-written notes after :data:`NOTES` kept."""
     header = {
-        "I": ("Table I — all scenarios", ("success", "collision", "mean_speed"),
-              ("SR", "CR", "Vel (m/s)")),
-        "II": ("Table II — ring crossing", ("crossed", "collision", "success"),
-               ("Cross rate", "CR", "SR")),
+        "I": ("Table I — all scenarios", ("success", "collision", "mean_speed", "shield_rate"),
+              ("SR", "CR", "Vel (m/s)", "Shield")),
+        "II": ("Table II — ring crossing", ("crossed", "collision", "success", "shield_rate"),
+               ("Cross rate", "CR", "SR", "Shield")),
         "III": ("Table III — perception ablations", ("success", "collision", "mean_speed"),
                 ("SR", "CR", "Vel (m/s)")),
     }

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, current_scan, shield
+from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, history_scans, shield
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import (
     Observation,
@@ -103,16 +103,20 @@ class ShieldedController:
         age = ((env.steps + env.phase) % env.scan_every) * env.cfg.dt
         position = env.vehicle.odom_position.numpy()
         changed = np.zeros(env.batch_size, bool)
+        # A new episode's history holds copies of its first scan until it has filled (the
+        # oldest frame is then that scan, so the interval is the frames actually between).
+        back = np.minimum(np.minimum(cfg.previous_frame, env.pcfg.history - 1),
+                          (env.steps + env.phase) // env.scan_every)
         for i in range(env.batch_size):
-            memory, t = self.memory[i], env.steps[i] * env.cfg.dt
-            current = current_scan(env.history, i, position[i])
+            scans = history_scans(env.history, i, position[i], int(back[i]))
             if fresh[i]:
-                memory.clear()
-            if age[i] == 0 or fresh[i]:  # a new scan this tick, taken here
-                memory.remember(current, position[i], t)
-            view = memory.view(current, position[i], t - age[i])
-            out = shield(velocity[i], env.motion.velocity[i], view.points, view.previous, cfg,
-                         offset=view.offset, dt=view.dt, age=age[i])
+                self.memory[i].clear()
+            if age[i] == 0 or fresh[i]:  # a new scan this tick
+                self.memory[i].remember(scans.points, position[i], env.steps[i] * env.cfg.dt)
+            scans = scans.with_unseen(self.memory[i].unseen(position[i]))
+            out = shield(velocity[i], env.motion.velocity[i], scans.points, scans.previous, cfg,
+                         offset=scans.offset, dt=back[i] * env.scan_every * env.cfg.dt,
+                         age=age[i])
             changed[i] = out.intervened
             velocity[i] = out.command
         self.ticks += 1.0

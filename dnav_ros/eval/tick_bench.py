@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from dnav_ros.eval.scan_sequence import Scan, scan_sequence
-from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, current_scan, shield
+from dnav_ros.navigator.shield import ShieldConfig, history_scans, shield
 from dnav_ros.perception import PerceptionConfig, ScanHistory, observe
 from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
 
@@ -65,7 +65,7 @@ def run_ticks(
     cfg = policy.perception
     history = ScanHistory(cfg, backend=backend)
     times = TickTimes()
-    memory = None if shield_cfg is None else ScanMemory(shield_cfg)
+    stamps: list[float] = []
     final = torch.tensor([True])
     zero = torch.zeros(1, 3)
     with torch.inference_mode():
@@ -82,13 +82,13 @@ def run_ticks(
             times.total_ms.append((t2 - t0) * 1e3)
             velocity = history.ops.action_to_velocity(action, obs.psi0, cfg.max_speed)[0]
             if shield_cfg is not None:
+                stamps.append(scan.stamp)
+                back = min(shield_cfg.previous_frame, cfg.history - 1, i)
                 t3 = time.perf_counter()
-                current = current_scan(history, 0, scan.position)
-                memory.remember(current, scan.position, scan.stamp)
-                view = memory.view(current, scan.position, scan.stamp)
+                scans = history_scans(history, 0, scan.position, back)
                 velocity = torch.from_numpy(shield(
-                    velocity, scan.velocity, view.points, view.previous, shield_cfg,
-                    offset=view.offset, dt=view.dt).command)
+                    velocity, scan.velocity, scans.points, scans.previous, shield_cfg,
+                    offset=scans.offset, dt=scan.stamp - stamps[i - back]).command)
                 times.shield_ms.append((time.perf_counter() - t3) * 1e3)
             if on_tick is not None:
                 on_tick(i, scan, velocity)

@@ -19,7 +19,13 @@ import torch
 
 from dnav_ros import backend as backends
 from dnav_ros.navigator.config import NavigatorConfig
-from dnav_ros.navigator.shield import ScanMemory, ShieldInfo, current_scan, load_config, shield
+from dnav_ros.navigator.shield import (
+    ScanMemory,
+    ShieldInfo,
+    history_scans,
+    load_config,
+    shield,
+)
 from dnav_ros.perception import (
     MotionEstimator,
     Observation,
@@ -114,6 +120,7 @@ class NavigatorCore:
         self.frames = CloudFrame(cfg)
         self.backend = backends.choose("cpu")  # onboard perception runs on the CPU
         self.history = ScanHistory(self.pcfg, backend=self.backend)
+        self.scan_stamps: deque[float] = deque(maxlen=self.pcfg.history)  # the history's scans
         self.shield = (load_config(cfg.shield_config, self.speed_limit) if cfg.shield
                        else None)
         self.interventions = 0  # ticks whose command the shield changed
@@ -166,6 +173,7 @@ class NavigatorCore:
 
     def _restart_history(self) -> None:
         self.history = ScanHistory(self.pcfg, backend=self.backend)
+        self.scan_stamps.clear()
         if self.memory is not None:
             self.memory.clear()
 
@@ -249,8 +257,11 @@ class NavigatorCore:
         with torch.inference_mode():
             self.history.push(points[None], None, rotation[None], position[None])
         self.cloud_received, self.cloud_stamp = cloud.received, cloud.stamp
-        if self.memory is not None:  # the levelled scan just stored, where it was taken
-            self.memory.remember(current_scan(self.history, 0, position), position, cloud.stamp)
+        self.scan_stamps.append(cloud.stamp)
+        if self.memory is not None:  # the levelled scan just stored, and where it was taken
+            newest = int(self.history.head[0])
+            self.memory.remember(self.history.stored()[0, newest].T.numpy(),
+                                 self.history.positions[0, newest].numpy(), cloud.stamp)
         self.pending = None
         self.push_ms += (time.perf_counter() - t0) * 1e3
 
@@ -372,11 +383,16 @@ class NavigatorCore:
         if self.shield is None:
             return self._result(velocity, "navigating", reason, now, latency, obs)
         t3 = time.perf_counter()
+        # The history's frames are the pushed scans, newest last in scan_stamps (a new history
+        # holds copies of its first scan: no interval, a static world).
+        stamps = self.scan_stamps
+        back = max(0, min(self.shield.previous_frame, len(stamps) - 1))
         position = self.motion.position[0]
-        view = self.memory.view(current_scan(self.history, 0, position), position,
-                                self.cloud_stamp)
-        checked = shield(velocity, self.motion.velocity[0], view.points, view.previous,
-                         self.shield, offset=view.offset, dt=view.dt,
+        scans = history_scans(self.history, 0, position, back)
+        scans = scans.with_unseen(self.memory.unseen(position))
+        checked = shield(velocity, self.motion.velocity[0], scans.points, scans.previous,
+                         self.shield, offset=scans.offset,
+                         dt=stamps[-1] - stamps[-1 - back] if stamps else 0.0,
                          age=max(now - self.cloud_received, 0.0))
         latency["shield_ms"] = (time.perf_counter() - t3) * 1e3
         if checked.intervened:

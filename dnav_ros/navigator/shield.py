@@ -108,21 +108,16 @@ class ShieldConfig:
     # m/s, the fastest surface tracked: the nearest previous point is searched within this
     # speed times the scans' interval, at most 2 cells (a faster object is held where it is).
     max_object_speed: float = 5.0
-    # m/s, slower cells are static: below the resampling noise over the baseline (0.18 m over
-    # 0.6 s, beyond match_radius); 0.8 over 0.2 s missed medium_dynamic's 0.5-1 m/s movers.
-    min_mover_speed: float = 0.3
+    min_mover_speed: float = 0.8  # m/s, slower cells are static (below the resampling noise)
     # |mean displacement| / mean |displacement| of a cell's arrived points: resampling noise
     # points every way along the surface and averages out; a moving surface agrees.
     coherence: float = 0.8
     min_mover_points: int = 5  # arrived points a bucket needs before it can move (of samples)
     samples: int = 16  # points tested per bucket: the estimate's cost does not grow with density
-    # s, the motion estimate compares the current scan with the remembered one at least this
-    # much older (the oldest while the memory holds less): over 0.1 s (consecutive 10 Hz
-    # scans) nothing below 1.2 m/s moves farther than match_radius, over 0.6 s 0.2 m/s does.
-    # Chosen on validation seed 100 (the shipped model, 60 episodes, CR medium / complex):
-    # 0.2 s with min_mover_speed 0.8: 0.17 / 0.82; 0.4 s with 0.4: 0.12; 0.6 s with 0.3:
-    # 0.08 / 0.68.
-    motion_baseline: float = 0.6
+    # Scans back the motion estimate compares the current scan with (the perception history's
+    # frames; fewer frames, the oldest). Two at 10 Hz (0.2 s) resolve motion from 0.6 m/s, one
+    # only from 1.2 m/s (match_radius / interval), above medium_dynamic's 0.5-1 m/s movers.
+    previous_frame: int = 2
     mover_horizon: float = 1.0  # s, moving points are extrapolated and avoided this long
     # m/s, the clearance to a moving point grows this much per second of extrapolation: the
     # velocity estimate's error (a bucket's mean displacement over one scan interval).
@@ -142,9 +137,7 @@ class ShieldConfig:
     # the cost stops growing with the scan. Within the static reach every point is kept.
     max_points: int = 8192
 
-    # --- What the sensor saw and no longer sees: ScanMemory keeps ``memory_s`` of scans, for
-    # the motion estimate's earlier scan and for what is out of sight. A Mid-360 sees nothing
-    # below -7 deg, so the
+    # --- What the sensor saw and no longer sees. A Mid-360 sees nothing below -7 deg, so the
     # top of an obstacle a little below the vehicle leaves the scan as it comes near (a top
     # 0.25 m below at 2 m, one 0.1 m below at 0.8 m) and the vehicle skims into it. Points of
     # the last ``memory_s`` of scans within ``memory_radius`` that now lie below
@@ -181,13 +174,12 @@ class ShieldConfig:
             "azimuths": self.azimuths >= 1, "speeds": all(0 < s <= 1 for s in self.speeds),
             "scales": all(0 < s < 1 for s in self.scales), "refine": self.refine >= 0,
             "starts": self.starts >= 1, "cube_side": self.cube_side >= 1,
-            "max_points": self.max_points >= 1,
-            "motion_baseline": 0 < self.motion_baseline <= self.memory_s,
+            "max_points": self.max_points >= 1, "previous_frame": self.previous_frame >= 1,
             "untrusted_fraction": 0 <= self.untrusted_fraction <= 1,
             "cell": self.cell >= self.clearance,
         }
         bad += [name for name, ok in checks.items() if not ok]
-        bad += [name for name in ("memory_radius", "memory_band_deg")
+        bad += [name for name in ("memory_s", "memory_radius", "memory_band_deg")
                 if not getattr(self, name) >= 0]
         finite = all(math.isfinite(v) for v in (*self.elevations_deg, self.horizon, self.radius,
                                                  self.fov_min_deg))
@@ -292,70 +284,72 @@ def load_config(path: str | Path | None, max_speed: float) -> ShieldConfig:
                                max_speed=max_speed)
 
 
-class Scans(NamedTuple):
-    """The shield's clouds and their interval, as :func:`shield` takes them."""
-
-    points: np.ndarray  # [N,3] the current scan, levelled, relative to the UAV now
-    previous: np.ndarray  # [M,3] an earlier scan, levelled, relative to the UAV then
-    offset: np.ndarray  # [3] m, where the earlier scan was taken relative to the UAV now
-    dt: float  # s from the earlier scan to the current one (0: none, a static world)
-
-
 class ScanMemory:
-    """The recent scans of one vehicle (``ShieldConfig.memory_s``), each within the shield's
-    radius of where it was taken: :meth:`remember` each new scan, :meth:`view` each tick."""
+    """The recent scans of one vehicle in world coordinates, for what is now out of sight
+    (``ShieldConfig.memory_s``): :meth:`remember` each new scan, :meth:`unseen` each tick."""
 
     def __init__(self, cfg: ShieldConfig) -> None:
         self.cfg = cfg
-        self.frames: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self.frames: deque[tuple[float, np.ndarray]] = deque()
 
     def clear(self) -> None:
         self.frames.clear()
 
     def remember(self, points: np.ndarray, position: Any, stamp: float) -> None:
         """A new scan [N,3], levelled and relative to the UAV at ``position`` [3] (world) when
-        it was taken at ``stamp`` (s); scans more than ``memory_s`` older are forgotten, and
-        all of them when the stamp goes back (a new episode, a bag loop)."""
-        if self.frames and stamp <= self.frames[-1][0]:
-            self.frames.clear()
-        near = np.einsum("ij,ij->i", points, points) < self.cfg.radius ** 2
-        self.frames.append((stamp, np.asarray(_numpy(position), np.float32).reshape(3),
-                            np.ascontiguousarray(points[near], np.float32)))
-        while stamp - self.frames[0][0] > self.cfg.memory_s:
+        it was taken at ``stamp`` (s); scans more than ``memory_s`` older are forgotten."""
+        near = np.einsum("ij,ij->i", points, points) < self.cfg.memory_radius ** 2
+        world = points[near] + np.asarray(_numpy(position), np.float32).reshape(3)
+        self.frames.append((stamp, world))
+        while self.frames and stamp - self.frames[0][0] > self.cfg.memory_s:
             self.frames.popleft()
 
-    def view(self, current: np.ndarray, position: Any, taken: float) -> Scans:
-        """The shield's clouds for the UAV at ``position`` [3] now: ``current`` [N,3] (the scan
-        taken at ``taken``, relative to the UAV now), the remembered scan ``motion_baseline``
-        before it (or the oldest earlier one), and, joined to both, the earlier scans' points
-        within ``memory_radius`` now below the lowest beam plus the band (static: where they
-        are in one, they are in the other)."""
+    def unseen(self, position: Any) -> np.ndarray:
+        """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
+        memory radius and below the sensor's lowest beam plus the band (all but the newest
+        scan, which is the current one)."""
+        if len(self.frames) < 2:
+            return np.empty((0, 3), np.float32)
         cfg = self.cfg
-        now = np.asarray(_numpy(position), np.float32).reshape(3)
-        older = [f for f in self.frames if f[0] < taken - 1e-6]
-        if not older:
-            return Scans(current, np.empty((0, 3), np.float32), np.zeros(3, np.float32), 0.0)
-        stamp, where, previous = next((f for f in reversed(older)
-                                       if taken - f[0] >= cfg.motion_baseline - 1e-6), older[0])
-        offset = where - now
-        seen = self.cfg.memory_radius ** 2  # seen from close by: near the vehicle then too
-        rel = np.concatenate([pts[np.einsum("ij,ij->i", pts, pts) < seen] + (at - now)
-                              for _, at, pts in older])
+        rel = np.concatenate([world for _, world in list(self.frames)[:-1]]) - np.asarray(
+            _numpy(position), np.float32).reshape(3)
         horizontal = np.hypot(rel[:, 0], rel[:, 1])
-        low = math.tan(math.radians(cfg.fov_min_deg + cfg.memory_band_deg))
-        unseen = rel[(rel[:, 2] < horizontal * low)
-                     & (horizontal ** 2 + rel[:, 2] ** 2 < cfg.memory_radius ** 2)]
-        return Scans(np.concatenate((current, unseen)),
-                     np.concatenate((previous, unseen - offset)), offset, taken - stamp)
+        below = rel[:, 2] < horizontal * math.tan(math.radians(cfg.fov_min_deg
+                                                              + cfg.memory_band_deg))
+        near = horizontal ** 2 + rel[:, 2] ** 2 < cfg.memory_radius ** 2
+        return rel[below & near]
 
 
-def current_scan(history: ScanHistory, env: int, position: Any) -> np.ndarray:
-    """Env ``env``'s newest scan in a perception history, relative to the UAV at ``position``
-    [3] (world) now: eq. 3's shift [N,3]. Padding columns sit at a sentinel far beyond any
-    radius, so they are never used."""
-    slot = int(history.head[env])
+class Scans(NamedTuple):
+    """The shield's clouds, as :func:`shield` takes them."""
+
+    points: np.ndarray  # [N,3] the current scan, levelled, relative to the UAV now
+    previous: np.ndarray  # [M,3] an earlier scan, levelled, relative to the UAV then
+    offset: np.ndarray  # [3] m, where the earlier scan was taken relative to the UAV now
+
+    def with_unseen(self, unseen: np.ndarray) -> Scans:
+        """Remembered points now out of sight [M,3] (relative to the UAV now) joined to both
+        scans: static, where they are in one they are in the other."""
+        if not len(unseen):
+            return self
+        return Scans(np.concatenate((self.points, unseen)),
+                     np.concatenate((self.previous, unseen - self.offset)), self.offset)
+
+
+def history_scans(history: ScanHistory, env: int, position: Any, frame: int) -> Scans:
+    """The current scan and the one ``frame`` scans back (at most the oldest) of env ``env``
+    of a perception history, for the UAV at ``position`` [3] (world, m) now: eq. 3's shift
+    applied to the current scan, and the earlier one's offset. A history just (re)started
+    holds copies of its first scan, which the motion estimate reads as a static world.
+    Padding columns sit at a sentinel far beyond ``radius``, so they are never used."""
+    order = history.order()[env]
+    stored = history.stored()[env]
+    positions = history.positions[env]
     now = np.asarray(_numpy(position), np.float32).reshape(3)
-    return history.stored()[env, slot].T.numpy() + (history.positions[env, slot].numpy() - now)
+    current, earlier = int(order[0]), int(order[min(frame, len(order) - 1)])
+    points = stored[current].T.numpy() + (positions[current].numpy() - now)
+    previous = np.ascontiguousarray(stored[earlier].T.numpy())
+    return Scans(points, previous, positions[earlier].numpy() - now)
 
 
 def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:
