@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from dnav_ros.eval.scan_sequence import Scan, scan_sequence
-from dnav_ros.navigator.shield import ShieldConfig, history_scans, shield
+from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, history_scans, shield
 from dnav_ros.perception import PerceptionConfig, ScanHistory, observe
 from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
 
@@ -66,6 +66,7 @@ def run_ticks(
     history = ScanHistory(cfg, backend=backend)
     times = TickTimes()
     stamps: list[float] = []
+    memory = None if shield_cfg is None else ScanMemory(shield_cfg)
     final = torch.tensor([True])
     zero = torch.zeros(1, 3)
     with torch.inference_mode():
@@ -86,6 +87,8 @@ def run_ticks(
                 back = min(shield_cfg.previous_frame, cfg.history - 1, i)
                 t3 = time.perf_counter()
                 scans = history_scans(history, 0, scan.position, back)
+                memory.remember(scans.points, scan.position, scan.stamp)  # as the node does
+                scans = scans.with_unseen(memory.unseen(scan.position))
                 velocity = torch.from_numpy(shield(
                     velocity, scan.velocity, scans.points, scans.previous, shield_cfg,
                     offset=scans.offset, dt=scan.stamp - stamps[i - back]).command)
