@@ -84,5 +84,7 @@ def test_bench_node_times_the_navigator_against_its_echo_floor():
     # Timed from outside around the navigator's work: publish -> receipt spans callback -> cmd.
     assert report["latency_ms_median"] > report["node_cloud_to_cmd_ms_median"] > 0.0
     assert report["floor_ms_median"] > 0.0
+    # The navigator's shield is on by default, and its time is one of the stages reported.
+    assert report["node_cloud_to_cmd_ms_median"] > report["node_shield_ms_median"] > 0.0
     assert report["latency_over_floor_ms"] == pytest.approx(
         report["latency_ms_median"] - report["floor_ms_median"], abs=2e-3)

@@ -37,8 +37,8 @@ from dnav_ros.eval.tick_bench import open_policy, percentile
 from dnav_ros.nodes.msgs import odometry, seconds_stamp
 from dnav_ros.nodes.pointcloud import make_cloud
 
-STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms", "cloud_to_cmd_ms", "cloud_age_s",
-          "odom_age_s")
+STAGES = ("decode_ms", "push_ms", "perception_ms", "policy_ms", "shield_ms", "cloud_to_cmd_ms",
+          "cloud_age_s", "odom_age_s")  # shield_ms: only while the navigator's shield is on
 DISTINCT_SCANS = 40  # generated up front and cycled (generation costs more than a tick)
 
 
