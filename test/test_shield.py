@@ -450,6 +450,40 @@ def test_the_memory_holds_only_what_is_out_of_sight_and_recent():
     assert len(memory.unseen((0.5, 0.0, 1.0))) == 0
 
 
+def test_the_memory_holds_a_surface_once_however_often_it_was_seen():
+    """Thinned across scans: twenty scans of one box top (resampled by other rays each time) are
+    held as one point per voxel, the newest scan's where it saw the voxel again, and every
+    remembered point stays within a voxel's diagonal of the surface's points (no gap the
+    clearance could pass through)."""
+    cfg = DEFAULT
+    memory = ScanMemory(cfg)
+    rng = np.random.default_rng(0)
+    tops, up = [], np.array([0.0, 0.0, 1.0], np.float32)
+    for k in range(20):
+        top = np.column_stack((rng.uniform(0.5, 1.5, 400), rng.uniform(-0.5, 0.5, 400),
+                               np.full(400, -0.6))).astype(np.float32)
+        tops.append(top)
+        memory.remember(top, (0.0, 0.0, 1.0), 0.05 * k)
+    voxels = {tuple(c) for c in np.floor(
+        (np.concatenate(tops) + up) / cfg.memory_voxel).astype(int)}
+    assert len(memory.keys) == len(voxels)  # 20 x 400 points, one per voxel
+    newest = memory.stamps == 0.05 * 19  # the voxels the last scan saw: its points
+    last = {tuple(c) for c in np.floor((tops[-1] + up) / cfg.memory_voxel).astype(int)}
+    assert newest.sum() == len(last)
+    assert np.isin(memory.points[newest] - up, tops[-1]).all(axis=1).all()
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 1.0)
+    unseen = memory.unseen((0.0, 0.0, 1.0))
+    assert len(unseen) == len(voxels)
+    every = np.concatenate(tops)
+    gap = np.linalg.norm(every[:, None, :2] - unseen[None, :, :2], axis=2).min(axis=1)
+    assert gap.max() <= math.sqrt(2) * cfg.memory_voxel
+    # A voxel seen again stays; those not seen for memory_s go, the rest in time order.
+    memory.remember(tops[0][:1], (0.0, 0.0, 1.0), 1.9)
+    assert len(memory.keys) == 1 + int(np.sum(memory.stamps[1:] >= 0.9))
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 2.95)
+    assert len(memory.keys) == 0
+
+
 def test_a_simulated_flight_gives_the_navigator_the_simulated_vehicles_shield(tmp_path):
     """dnav demo-flight writes the shield settings of the scenario's vehicle for the navigator
     (the forest's: 0.5 s lag, 4 m/s^2, 100 ms of command delay on the hold), which load back

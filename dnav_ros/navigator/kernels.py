@@ -667,3 +667,85 @@ def shield_kernel(command, velocity, points, prev, offset, dt, age, point_veloci
             out[:] = r
     stats[S_EVALUATED] = evaluated
     return ADJUSTED
+
+
+# Bits per axis of a memory voxel's key (three in one int64): 2^21 voxels of 0.1 m span 210 km,
+# so the keys of voxels near one vehicle never collide.
+KEY_BITS = 21
+
+
+@nb.njit(**JIT)
+def memory_remember(points, position, radius, voxel, keys, held, stamps, stamp, memory_s):
+    """:meth:`~dnav_ros.navigator.shield.ScanMemory.remember`: the new scan's points [N,3]
+    within ``radius`` of the UAV, moved to the world by ``position`` [3], one per ``voxel``
+    cube, merged with the held voxels [M] (sorted ``keys``, world points ``held`` [M,3],
+    ``stamps``) that are younger than ``memory_s`` at ``stamp``; where both have a voxel, the
+    new scan's point. Returns the new (keys, points, stamps), sorted by key."""
+    r2 = radius * radius
+    m = 0
+    for i in range(points.shape[0]):  # false for non-finite points too
+        if points[i, 0] ** 2 + points[i, 1] ** 2 + points[i, 2] ** 2 < r2:
+            m += 1
+    mask, inv = (1 << KEY_BITS) - 1, 1.0 / voxel
+    world = np.empty((m, 3), np.float32)
+    new = np.empty(m, np.int64)
+    m = 0
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        if x * x + y * y + z * z < r2:
+            wx, wy, wz = x + position[0], y + position[1], z + position[2]
+            world[m, 0], world[m, 1], world[m, 2] = wx, wy, wz
+            new[m] = (((np.int64(math.floor(wx * inv)) & mask) << (2 * KEY_BITS))
+                      | ((np.int64(math.floor(wy * inv)) & mask) << KEY_BITS)
+                      | (np.int64(math.floor(wz * inv)) & mask))
+            m += 1
+    order = np.argsort(new)
+    total = m + keys.shape[0]
+    out_keys = np.empty(total, np.int64)
+    out_points = np.empty((total, 3), np.float32)
+    out_stamps = np.empty(total)
+    t, j, i = 0, 0, 0
+    oldest = stamp - memory_s
+    while j < m or i < keys.shape[0]:  # merge two sorted lists, the new one first on ties
+        if i < keys.shape[0] and stamps[i] < oldest:
+            i += 1
+            continue
+        if j < m and (i == keys.shape[0] or new[order[j]] <= keys[i]):
+            src, k = order[j], new[order[j]]
+            j += 1
+            if t > 0 and out_keys[t - 1] == k:
+                continue  # the new scan's voxel has a point already
+            out_points[t, 0], out_points[t, 1], out_points[t, 2] = (
+                world[src, 0], world[src, 1], world[src, 2])
+            out_stamps[t] = stamp
+        else:
+            k = keys[i]
+            if t > 0 and out_keys[t - 1] == k:  # seen again by the new scan
+                i += 1
+                continue
+            out_points[t, 0], out_points[t, 1], out_points[t, 2] = (
+                held[i, 0], held[i, 1], held[i, 2])
+            out_stamps[t] = stamps[i]
+            i += 1
+        out_keys[t] = k
+        t += 1
+    return out_keys[:t].copy(), out_points[:t].copy(), out_stamps[:t].copy()
+
+
+@nb.njit(**JIT)
+def memory_unseen(held, stamps, newest, position, radius, slope):
+    """:meth:`~dnav_ros.navigator.shield.ScanMemory.unseen`: the held world points [M,3] not
+    seen by the newest scan (stamp < ``newest``), relative to ``position`` [3], within
+    ``radius`` and below the elevation whose tangent is ``slope``."""
+    out = np.empty((held.shape[0], 3), np.float32)
+    n = 0
+    r2 = radius * radius
+    for i in range(held.shape[0]):
+        if stamps[i] >= newest:
+            continue
+        x, y, z = held[i, 0] - position[0], held[i, 1] - position[1], held[i, 2] - position[2]
+        h2 = x * x + y * y
+        if h2 + z * z < r2 and z < math.sqrt(h2) * slope:
+            out[n, 0], out[n, 1], out[n, 2] = x, y, z
+            n += 1
+    return out[:n].copy()

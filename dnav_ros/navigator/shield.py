@@ -39,7 +39,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -147,6 +146,9 @@ class ShieldConfig:
     memory_radius: float = 2.5  # m, about the static reach at v_max plus a tick's travel
     fov_min_deg: float = -7.0  # the LiDAR's lowest beam (levelled: the vehicle flies level)
     memory_band_deg: float = 10.0  # above it too: the vehicle tilts as it accelerates
+    # m, the memory holds one point per cube of this edge (the newest): well under the
+    # clearance, so a thinned surface has no gap the vehicle could be let through.
+    memory_voxel: float = 0.1
 
     # --- Candidates, tried nearest to the command first: a fixed set of directions at three
     # speeds (every way out, including back and up/down), the command slowed down along its own
@@ -164,7 +166,7 @@ class ShieldConfig:
     def __post_init__(self) -> None:
         positive = ("tau", "max_accel", "max_speed", "period", "hold", "step", "horizon",
                     "collision_radius", "radius", "cell", "match_radius", "max_object_speed",
-                    "mover_horizon", "mover_voxel")
+                    "mover_horizon", "mover_voxel", "memory_voxel")
         bad = [name for name in positive if not getattr(self, name) > 0]
         checks = {
             "margin": self.margin >= 0, "see_through": self.see_through >= 0,
@@ -286,38 +288,39 @@ def load_config(path: str | Path | None, max_speed: float) -> ShieldConfig:
 
 class ScanMemory:
     """The recent scans of one vehicle in world coordinates, for what is now out of sight
-    (``ShieldConfig.memory_s``): :meth:`remember` each new scan, :meth:`unseen` each tick."""
+    (``ShieldConfig.memory_s``): :meth:`remember` each new scan, :meth:`unseen` each tick.
+
+    Thinned across scans to one point per ``memory_voxel`` cube, the newest scan's where it has
+    one: a surface seen in every scan of the last second is held once, not twenty times, so
+    neither the memory nor the shield's cloud grows with the scan rate."""
 
     def __init__(self, cfg: ShieldConfig) -> None:
         self.cfg = cfg
-        self.frames: deque[tuple[float, np.ndarray]] = deque()
+        self.clear()
 
     def clear(self) -> None:
-        self.frames.clear()
+        self.keys = np.empty(0, np.int64)  # the voxels' (kernels.memory_remember)
+        self.points = np.empty((0, 3), np.float32)  # world, m: the newest point in each voxel
+        self.stamps = np.empty(0)  # s, when each voxel was last seen
+        self.newest = -math.inf  # s, the latest scan's stamp: its points are in sight
 
     def remember(self, points: np.ndarray, position: Any, stamp: float) -> None:
         """A new scan [N,3], levelled and relative to the UAV at ``position`` [3] (world) when
-        it was taken at ``stamp`` (s); scans more than ``memory_s`` older are forgotten."""
-        near = np.einsum("ij,ij->i", points, points) < self.cfg.memory_radius ** 2
-        world = points[near] + np.asarray(_numpy(position), np.float32).reshape(3)
-        self.frames.append((stamp, world))
-        while self.frames and stamp - self.frames[0][0] > self.cfg.memory_s:
-            self.frames.popleft()
+        it was taken at ``stamp`` (s); voxels not seen for more than ``memory_s`` are forgotten."""
+        cfg = self.cfg
+        self.keys, self.points, self.stamps = K.memory_remember(
+            np.asarray(_numpy(points), np.float32), _position(position), cfg.memory_radius,
+            cfg.memory_voxel, self.keys, self.points, self.stamps, float(stamp), cfg.memory_s)
+        self.newest = float(stamp)
 
     def unseen(self, position: Any) -> np.ndarray:
         """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
-        memory radius and below the sensor's lowest beam plus the band (all but the newest
-        scan, which is the current one)."""
-        if len(self.frames) < 2:
-            return np.empty((0, 3), np.float32)
+        memory radius and below the sensor's lowest beam plus the band, of voxels the newest
+        scan (the current one) did not see."""
         cfg = self.cfg
-        rel = np.concatenate([world for _, world in list(self.frames)[:-1]]) - np.asarray(
-            _numpy(position), np.float32).reshape(3)
-        horizontal = np.hypot(rel[:, 0], rel[:, 1])
-        below = rel[:, 2] < horizontal * math.tan(math.radians(cfg.fov_min_deg
-                                                              + cfg.memory_band_deg))
-        near = horizontal ** 2 + rel[:, 2] ** 2 < cfg.memory_radius ** 2
-        return rel[below & near]
+        slope = math.tan(math.radians(cfg.fov_min_deg + cfg.memory_band_deg))
+        return K.memory_unseen(self.points, self.stamps, self.newest, _position(position),
+                               cfg.memory_radius, slope)
 
 
 class Scans(NamedTuple):
@@ -340,16 +343,25 @@ def history_scans(history: ScanHistory, env: int, position: Any, frame: int) -> 
     """The current scan and the one ``frame`` scans back (at most the oldest) of env ``env``
     of a perception history, for the UAV at ``position`` [3] (world, m) now: eq. 3's shift
     applied to the current scan, and the earlier one's offset. A history just (re)started
-    holds copies of its first scan, which the motion estimate reads as a static world.
-    Padding columns sit at a sentinel far beyond ``radius``, so they are never used."""
-    order = history.order()[env]
-    stored = history.stored()[env]
-    positions = history.positions[env]
-    now = np.asarray(_numpy(position), np.float32).reshape(3)
-    current, earlier = int(order[0]), int(order[min(frame, len(order) - 1)])
-    points = stored[current].T.numpy() + (positions[current].numpy() - now)
-    previous = np.ascontiguousarray(stored[earlier].T.numpy())
-    return Scans(points, previous, positions[earlier].numpy() - now)
+    holds copies of its first scan, which the motion estimate reads as a static world."""
+    # One numpy view each (torch's per-op overhead is most of this function's cost otherwise).
+    stored, counts = _numpy(history.points[env]), _numpy(history.counts[env])
+    positions = _numpy(history.positions[env])
+    head, frames = int(history.head[env]), history.cfg.history
+    current, earlier = head, (head - min(frame, frames - 1)) % frames
+    now = _position(position)
+    points = _rows(stored[current, :, : counts[current]], positions[current] - now)
+    previous = _rows(stored[earlier, :, : counts[earlier]], np.zeros(3, np.float32))
+    return Scans(points, previous, positions[earlier] - now)
+
+
+def _rows(columns: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """A stored scan [3,N] plus ``shift`` [3] as the [N,3] C-contiguous rows the kernel reads:
+    written through the output's transpose, which reads the input in order (numpy's own
+    transposing copy is several times slower)."""
+    rows = np.empty((columns.shape[1], 3), np.float32)
+    np.add(columns, shift[:, None], out=rows.T)
+    return rows
 
 
 def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:
@@ -380,6 +392,11 @@ def _numpy(value: Any) -> Any:
     if hasattr(value, "detach") and hasattr(value, "cpu"):
         return value.detach().cpu().numpy()
     return value
+
+
+def _position(value: Any) -> np.ndarray:
+    """A position [3] (numpy, torch or a sequence) as float32 numpy."""
+    return np.asarray(_numpy(value), np.float32).reshape(3)
 
 
 def _cloud(value: Any) -> np.ndarray | None:
