@@ -260,7 +260,8 @@ class NavigatorCore:
         self.scan_stamps.append(cloud.stamp)
         if self.memory is not None:  # the levelled scan just stored, and where it was taken
             newest = int(self.history.head[0])
-            self.memory.remember(self.history.stored()[0, newest].T.numpy(),
+            count = int(self.history.counts[0, newest])
+            self.memory.remember(self.history.points[0, newest, :, :count].T.numpy(),
                                  self.history.positions[0, newest].numpy(), cloud.stamp)
         self.pending = None
         self.push_ms += (time.perf_counter() - t0) * 1e3
