@@ -81,19 +81,30 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    """One run; under torchrun, this rank's part of it (docs/training.md, Distributed)."""
+    from dnav_ros.train import distributed
+
     tcfg = train_config(args)
-    if tcfg.stage == "imitate":
-        from dnav_ros.train.dagger import imitate
-
-        if args.device not in (None, "cpu"):
-            raise SystemExit("dnav train --stage imitate: the expert runs on the CPU "
-                             "(--device cpu)")
-        checkpoint = imitate(tcfg, Path(args.run), init=args.init, resume=args.resume)
-    else:
-        from dnav_ros.train.trainer import train
-
-        checkpoint = train(tcfg, Path(args.run), init=args.init, resume=args.resume,
-                           device=args.device)
+    if tcfg.stage == "imitate" and args.device not in (None, "cpu"):
+        raise SystemExit("dnav train --stage imitate: the expert runs on the CPU "
+                         "(--device cpu)")
+    ranks = distributed.init(args.device if tcfg.stage != "imitate" else "cpu",
+                             tcfg.rank_timeout_s)
+    try:
+        checkpoint = _run(tcfg, args)
+    except RuntimeError as error:
+        if not ranks.distributed:
+            raise
+        # A collective that failed: another rank died (its sockets closed) or stopped
+        # answering for rank_timeout_s. This rank ends too, after rank 0 has checkpointed.
+        first = (str(error).splitlines() or [""])[0][:300]
+        raise SystemExit(f"[dnav train] rank {ranks.rank} of {ranks.world_size}: the ranks "
+                         f"lost each other ({type(error).__name__}: {first}); continue the "
+                         "run with --resume") from error
+    finally:
+        distributed.close()
+    if not ranks.main:
+        return 0
     if args.export:
         from dnav_ros.policy import export_policy, load_checkpoint
 
@@ -107,3 +118,13 @@ def _train(args: argparse.Namespace) -> int:
         plot_curves(Path(args.run), Path(args.curves), f"dnav train --stage {tcfg.stage}")
         print(f"[dnav train] curves {args.curves}")
     return 0
+
+
+def _run(tcfg: TrainConfig, args: argparse.Namespace) -> Path:
+    if tcfg.stage == "imitate":
+        from dnav_ros.train.dagger import imitate
+
+        return imitate(tcfg, Path(args.run), init=args.init, resume=args.resume)
+    from dnav_ros.train.trainer import train
+
+    return train(tcfg, Path(args.run), init=args.init, resume=args.resume, device=args.device)

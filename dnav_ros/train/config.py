@@ -112,6 +112,10 @@ class TrainConfig:
     compile: bool = True
     checkpoint_minutes: float = 10.0  # wall-clock checkpoint period (also on exit)
     log_seconds: float = 30.0  # period of the progress log line
+    # s a rank waits in a collective for the others (torchrun): a rank that stopped answering
+    # ends every rank with an error after this long instead of hanging them (one that died is
+    # noticed at once: its connections close).
+    rank_timeout_s: float = 300.0
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:

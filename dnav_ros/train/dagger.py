@@ -37,6 +37,7 @@ from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.env import NavEnv
+from dnav_ros.train import distributed
 from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig, randomisation
 from dnav_ros.train.split import Split
 from dnav_ros.train.trainer import (
@@ -44,10 +45,12 @@ from dnav_ros.train.trainer import (
     compile_network,
     interruptible,
     set_threads,
+    stop_point,
     training_scenario,
 )
 
 INPUTS = ("depth", "points", "point_mask", "state")  # what the network reads
+RANK_SEED = 1_000_003  # a rank's worlds and draws are seeded this far from the previous rank's
 
 
 class LabelBuffer:
@@ -168,7 +171,12 @@ def imitate(
     """DAgger into ``run/`` (CPU: the expert reads the simulator's state in this process);
     returns the final dnav checkpoint path. ``init``: start the student from a checkpoint or an
     exported model (``builtin:dnav_base``); ``resume``: continue ``run/`` (the network, its
-    optimizer and the counters; the label buffer starts empty again and refills)."""
+    optimizer and the counters; the label buffer starts empty again and refills).
+
+    On N ranks (:mod:`~dnav_ros.train.distributed`) each rank flies ``tcfg.envs`` envs of its
+    own worlds, labels them into its own buffer and fits on its own minibatches, the gradients
+    summed over the ranks (:func:`fit_step`): one step of the union's minibatch. The label
+    count (and so beta) is all ranks'; rank 0 writes."""
     run.mkdir(parents=True, exist_ok=True)
     set_threads(tcfg.threads)
     source = run / CHECKPOINT if resume else init
@@ -180,8 +188,10 @@ def imitate(
         network, pcfg, ncfg, extra = load_checkpoint(source)
     names = tcfg.scenario_names
     pcfg = pcfg or training_scenario(tcfg, names[0]).perception()
+    ranks = distributed.current()
     torch.manual_seed(tcfg.seed)
     network = network or DNavNetwork(pcfg, ncfg)
+    distributed.broadcast_module(network)  # the same student on every rank
     # Timed on a synthetic minibatch as LabelBuffer.sample returns it (float32, a bool mask),
     # drawn from its own generator so the run's random stream is untouched.
     shapes, draw = observation_shapes(pcfg), torch.Generator().manual_seed(0)
@@ -201,23 +211,28 @@ def imitate(
         counters.update(state["counters"])
     envs = tcfg.envs // len(names)
     ranges = randomisation(tcfg)  # recorded as the simulators below read it
-    # Each scenario of a mixture its own simulator and teacher (seeded apart).
+    # Each scenario of a mixture its own simulator and teacher (seeded apart), each rank its own.
+    offset = tcfg.seed + counters["step"] + RANK_SEED * ranks.rank
     parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
-                                tcfg.seed + counters["step"] + 100_003 * k, device="cpu"),
+                                offset + 100_003 * k, device="cpu"),
                    Expert(expert_config(tcfg, pcfg)))
              for k, name in enumerate(names)]
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
-    gen = torch.Generator().manual_seed(tcfg.seed + counters["step"])
+    gen = torch.Generator().manual_seed(offset)
     outcomes = {name: Outcomes() for name in ("all", *names)}
     losses: deque[float] = deque(maxlen=200)
     split = Split()
-    (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
     init_label = extra.get("init") if resume else None if init is None else str(init)
-    print(f"[dnav train] stage imitate, scenario {', '.join(names)}, {tcfg.envs} envs, "
-          f"{max(0, tcfg.timesteps - counters['step'])} steps, buffer {tcfg.dagger_buffer} "
-          f"labels ({buffer.nbytes / 2**30:.1f} GiB) -> {run}", flush=True)
+    if ranks.main:
+        (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
+        print(f"[dnav train] stage imitate, scenario {', '.join(names)}, {tcfg.envs} envs"
+              f"{f' on each of {ranks.world_size} ranks' if ranks.distributed else ''}, "
+              f"{max(0, tcfg.timesteps - counters['step'])} steps, buffer {tcfg.dagger_buffer} "
+              f"labels ({buffer.nbytes / 2**30:.1f} GiB) -> {run}", flush=True)
 
     def save() -> None:
+        if not ranks.main:
+            return  # every rank holds the same network and optimizer state
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
             "randomise": ranges, "init": init_label, **outcomes["all"].summary()})
@@ -253,13 +268,16 @@ def imitate(
                         part.by_expert[ended] = (torch.rand(len(ended), generator=gen)
                                                  < beta(tcfg, counters["labels"]))
                 counters["step"] += 1
-                counters["labels"] += tcfg.envs
+                counters["labels"] += tcfg.envs * ranks.world_size
                 if buffer.size >= tcfg.dagger_warmup_labels:
                     counters["owed"] += tcfg.envs * tcfg.dagger_updates_per_label
                 if counters["step"] % tcfg.rollouts == 0:
                     with split("update"):
                         _fit(tcfg, network, optimizer, buffer, gen, counters, losses)
+                stop_point()
                 now = time.monotonic()
+                if not ranks.main:
+                    continue
                 if now - last_log >= tcfg.log_seconds or counters["step"] >= tcfg.timesteps:
                     line = {
                         "step": counters["step"], "env_steps": counters["labels"],
@@ -269,6 +287,7 @@ def imitate(
                         "beta": round(beta(tcfg, counters["labels"]), 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
                         "buffer": buffer.size, "split_s": split.summary(),
+                        "ranks": ranks.world_size,
                         **outcomes["all"].summary(),
                     }
                     if len(parts) > 1:  # the student's rates in each scenario of the mixture
@@ -286,7 +305,8 @@ def imitate(
                     save()
                     last_checkpoint = now
         except KeyboardInterrupt as stop:
-            print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
+            if ranks.main:
+                print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
         finally:
             save()
     return run / CHECKPOINT
@@ -301,18 +321,30 @@ def _fit(
     counters: dict[str, float],
     losses: deque[float],
 ) -> None:
-    """Minibatch steps on the actor mean for the samples owed (``dagger_updates_per_label``
-    per collected label): the squared error summed over the action's axes, averaged over the
-    minibatch with the labels' weights (equal weights: the plain MSE)."""
-    batch = tcfg.dagger_batch
+    """Minibatch steps (:func:`fit_step`) for the samples owed: ``dagger_updates_per_label``
+    per label this rank collected, ``dagger_batch`` per step on each rank (every rank takes the
+    same number of steps: they collect alike)."""
+    batch, world = tcfg.dagger_batch, distributed.current().world_size
     while counters["owed"] >= batch and buffer.size >= batch:
         inputs, labels, weights = buffer.sample(batch, gen)
-        mean = network(*inputs)[0]
-        loss = (weights * (mean - labels).square().mean(-1)).sum() / weights.sum()
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(network.parameters(), tcfg.grad_norm_clip)
-        optimizer.step()
-        losses.append(loss.item())
-        counters["samples"] += batch
+        losses.append(fit_step(network, optimizer, inputs, labels, weights, tcfg.grad_norm_clip))
+        counters["samples"] += batch * world
         counters["owed"] -= batch
+
+
+def fit_step(network: DNavNetwork, optimizer: torch.optim.Optimizer, inputs: list[Tensor],
+             labels: Tensor, weights: Tensor, grad_norm_clip: float) -> float:
+    """One optimizer step of the actor mean toward the labels: the squared error summed over
+    the action's axes, averaged over the minibatch with the labels' weights (equal weights: the
+    plain MSE). On N ranks the average is over all ranks' minibatches (each rank's share of the
+    loss divided by the whole weight, the gradients summed), so the step is the one a single
+    process would take on their union. Returns that loss."""
+    mean = network(*inputs)[0]
+    total = distributed.global_sum(weights.sum())
+    loss = (weights * (mean - labels).square().mean(-1)).sum() / total
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    distributed.reduce_gradients(list(network.parameters()))
+    torch.nn.utils.clip_grad_norm_(network.parameters(), grad_norm_clip)
+    optimizer.step()
+    return float(distributed.global_sum(loss.detach()))

@@ -22,7 +22,6 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
-from skrl import config as skrl_config
 from skrl.agents.torch import ExperimentCfg
 from skrl.agents.torch.ppo import PPO, PPO_CFG
 from skrl.memories.torch import RandomMemory
@@ -38,6 +37,7 @@ from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_ato
 from dnav_ros.policy.network import DNavNetwork
 from dnav_ros.sim.config import SimConfig, load_scenario
 from dnav_ros.sim.parallel import make_env
+from dnav_ros.train import distributed
 from dnav_ros.train.config import AGENT_STATE, CHECKPOINT, PROGRESS, TrainConfig, randomisation
 from dnav_ros.train.skrl_adapter import PolicyValueModel, PrivilegedValue, SkrlNavEnv
 
@@ -109,6 +109,9 @@ class DNavPPO(PPO):
     def post_interaction(self, *, timestep: int, timesteps: int) -> None:
         super().post_interaction(timestep=timestep, timesteps=timesteps)
         self.done_steps = timestep + 1
+        stop_point()
+        if not distributed.current().main:
+            return  # rank 0 logs and checkpoints the weights every rank shares
         now = time.monotonic()
         if now - self.last_log >= self.tcfg.log_seconds or timestep == timesteps - 1:
             self.log_progress(timestep, now)
@@ -116,12 +119,16 @@ class DNavPPO(PPO):
             self.save_run()
 
     def log_progress(self, timestep: int, now: float) -> None:
-        env_steps = (timestep + 1) * self.env.num_envs
-        rate = (timestep - self.logged_step) * self.env.num_envs / max(now - self.last_log, 1e-9)
+        """One line of progress: env-steps of all ranks (every rank steps alike), the rest
+        (time split, episodes) this rank's."""
+        envs = self.env.num_envs * distributed.current().world_size
+        env_steps = (timestep + 1) * envs
+        rate = (timestep - self.logged_step) * envs / max(now - self.last_log, 1e-9)
         line = {
             "step": self.start_step + timestep + 1,
-            "env_steps": (self.start_step + timestep + 1) * self.env.num_envs,
+            "env_steps": (self.start_step + timestep + 1) * envs,
             "env_steps_per_s": round(rate, 1),
+            "ranks": distributed.current().world_size,
             "elapsed_s": round(now - self.started, 3),
             "lr": self.scheduler.get_last_lr()[0] if self.scheduler else self.tcfg.learning_rate,
             "split_s": self.env.split.summary(),
@@ -139,7 +146,9 @@ class DNavPPO(PPO):
         self.last_log, self.logged_step = now, timestep
 
     def save_run(self) -> None:
-        """Checkpoint at the last completed step (also after an interruption)."""
+        """Checkpoint at the last completed step (also after an interruption); rank 0 only."""
+        if not distributed.current().main:
+            return
         network = self.policy.network
         save_checkpoint(
             self.run / CHECKPOINT,
@@ -217,14 +226,19 @@ def compile_network(network: DNavNetwork, enabled: bool, inputs: Sequence[Tensor
     on the PATH, or if compilation fails, the network stays eager. Logs the choice in one line
     and writes it to ``record`` (JSON)."""
     choice = _choose(network, enabled, inputs, repeats, timer)
+    # Every rank runs what rank 0 measured, so that all ranks compute alike.
+    agreed = distributed.broadcast_flag(choice.compiled)
+    if agreed != choice.compiled:
+        choice = replace(choice, compiled=agreed, why=f"{choice.why}; rank 0's choice kept")
     for p in network.parameters():
         p.grad = None
     if choice.compiled:
         network.compile(dynamic=False)  # reuses the check's compiled graph (same code, guards)
-    if enabled:
+    main = distributed.current().main
+    if enabled and main:
         print(f"[dnav train] torch.compile: {'compiled' if choice.compiled else 'eager'} "
               f"network kept, {choice.why}", flush=True)
-    if record is not None:
+    if record is not None and main:
         record.parent.mkdir(parents=True, exist_ok=True)
         record.write_text(json.dumps(asdict(choice)) + "\n")
     return choice
@@ -297,13 +311,12 @@ def build(
                          "mixture learns one")
     pcfg = pcfg or sim.perception()
     ncfg = ncfg or NetworkConfig()
-    # Under torchrun skrl sets up torch.distributed (NCCL) and picks cuda:LOCAL_RANK; each rank
-    # simulates its own worlds. (Written to skrl's documented scheme; no GPU was available to
-    # run it here.)
+    # Under torchrun (distributed.init) each rank trains on cuda:LOCAL_RANK, or the CPU, and
+    # simulates its own worlds.
+    ranks = distributed.current()
     if device is None:
-        local = skrl_config.torch.local_rank
-        device = f"cuda:{local}" if torch.cuda.is_available() else "cpu"
-    seed = tcfg.seed + skrl_config.torch.rank
+        device = f"cuda:{ranks.local_rank}" if torch.cuda.is_available() else "cpu"
+    seed = tcfg.seed + ranks.rank
     env = SkrlNavEnv(
         make_env(sims if len(sims) > 1 else sim, pcfg, tcfg.envs, seed, device,
                  workers=tcfg.sim_workers),
@@ -404,22 +417,30 @@ def train(
     remaining = max(0, tcfg.timesteps - start_step)
     trainer_cfg = replace(trainer_cfg, timesteps=remaining)
     agent.setup_run(run, tcfg, pcfg, ncfg, env, start_step, init_label)
-    (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
-    print(
-        f"[dnav train] stage {tcfg.stage}, scenario {tcfg.scenario_name}, {tcfg.envs} envs, "
-        f"{remaining} steps ({remaining * tcfg.envs} env-steps) -> {run}",
-        flush=True,
-    )
+    ranks = distributed.current()
+    if ranks.main:
+        (run / "train_config.json").write_text(json.dumps(to_dict(tcfg), indent=2) + "\n")
+        print(
+            f"[dnav train] stage {tcfg.stage}, scenario {tcfg.scenario_name}, {tcfg.envs} envs"
+            f"{f' on each of {ranks.world_size} ranks' if ranks.distributed else ''}, "
+            f"{remaining} steps ({remaining * tcfg.envs * ranks.world_size} env-steps) -> {run}",
+            flush=True,
+        )
     trainer = SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg)
     with interruptible():
         try:
             trainer.train()
         except KeyboardInterrupt as stop:
-            print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
+            if ranks.main:
+                print(f"[dnav train] stopped ({stop}); continue with --resume", flush=True)
         finally:
             agent.save_run()  # also on Ctrl-C / kill: the run stays exportable and resumable
             env.close()  # stops the simulator's worker processes, if any
     return run / CHECKPOINT
+
+
+# The signal a distributed rank received, until every rank stops at the same step.
+_requested: list[int] = []
 
 
 def _stop(signum: int, frame: object) -> None:
@@ -427,7 +448,21 @@ def _stop(signum: int, frame: object) -> None:
     # again inside the checkpointing ``finally`` and lose the checkpoint it is writing.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    if distributed.current().distributed:
+        # Not here, inside whatever collective this rank is in: the others would wait in it
+        # for this one until the timeout. At the next step, on every rank (stop_point).
+        _requested.append(signum)
+        return
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+def stop_point() -> None:
+    """Every training loop calls this once per step, at the same point on every rank: a signal
+    received by any rank (SIGINT, SIGTERM) ends all of them here, through their checkpointing
+    ``finally`` (rank 0 writes). One process raises at the signal itself instead."""
+    if distributed.any_rank(bool(_requested)):
+        raise KeyboardInterrupt(f"signal {_requested[0]}" if _requested
+                                else "a signal on another rank")
 
 
 @contextlib.contextmanager
@@ -438,10 +473,10 @@ def interruptible() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _requested.clear()
     previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-

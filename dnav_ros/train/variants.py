@@ -51,7 +51,8 @@ DEFAULT_PIPELINE = "config/pipeline.yaml"
 DEFAULT_MODELS = Path("results/models")
 # TrainConfig fields that change how fast or how often a stage runs, not what it learns: a
 # complete stage may be rerun with other values of these and still count as the recipe's.
-_PACING = {"timesteps", "threads", "compile", "checkpoint_minutes", "log_seconds"}
+_PACING = {"timesteps", "threads", "compile", "checkpoint_minutes", "log_seconds",
+           "rank_timeout_s"}
 
 
 @dataclass(frozen=True)
