@@ -131,6 +131,17 @@ def test_bench_train_reports_both_learners_and_their_split():
         assert all(v >= 0 for v in split.values()) and sum(split.values()) <= 1.05
 
 
+def test_bench_train_times_both_learners_on_two_ranks_beside_one_process():
+    from dnav_ros.train.bench import bench_train
+
+    report = bench_train(envs=16, rollouts=1, sim_workers=1, threads=2, compile=False, ranks=2)
+    for name in ("ppo", "dagger"):
+        assert report[f"ranks_{name}_env_steps_per_s"] > 0
+        assert report[f"ranks_{name}_speedup"] == pytest.approx(
+            report[f"ranks_{name}_env_steps_per_s"] / report[f"{name}_env_steps_per_s"],
+            rel=1e-2)
+
+
 @pytest.mark.parametrize("beta_labels, pilot", [(10**9, "expert"), (0, "student")])
 def test_beta_decides_who_flies_each_episode(tmp_path, beta_labels, pilot):
     """beta ~1: every episode is the expert's; beta 0: every one the student's (10-step

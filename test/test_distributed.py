@@ -5,16 +5,15 @@ stopped. No real training: a few steps of a few envs."""
 
 from __future__ import annotations
 
-import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+
+from dnav_ros.train import distributed
 
 REPO = Path(__file__).resolve().parents[1]
 WORKER = Path(__file__).with_name("distributed_worker.py")
@@ -24,26 +23,10 @@ TINY = ["--stage", "imitate", "--scenario", "simple_dynamic", "--envs", "4", "--
         "--threads", "1", "--no-compile", "--log-seconds", "0"]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def launch(argv: list[str], world: int, **popen) -> list[subprocess.Popen]:
-    """``world`` processes of ``python argv`` with the variables torchrun sets, rendezvous on
-    127.0.0.1 (gloo over the loopback only)."""
-    port = free_port()
-    procs = []
-    for rank in range(world):
-        env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1",
-               "GLOO_SOCKET_IFNAME": "lo", "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)}
-        if world > 1:
-            env.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank))
-        procs.append(subprocess.Popen([sys.executable, *argv], env=env, cwd=REPO,
-                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True, **popen))
-    return procs
+def launch(argv: list[str], world: int) -> list[subprocess.Popen]:
+    return distributed.launch_local(argv, world, cwd=REPO, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True,
+                                    env={"PYTHONPATH": str(REPO)})
 
 
 def finish(procs: list[subprocess.Popen], timeout: float = 240.0) -> list[str]:

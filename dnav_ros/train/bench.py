@@ -9,6 +9,7 @@ import itertools
 import json
 import os
 import statistics
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -48,17 +49,24 @@ def _learner(run: Path, envs: int, warmup_steps: int) -> dict:
 
 
 def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int,
-                compile: bool = True) -> dict:
+                compile: bool = True, ranks: int = 1) -> dict:
     """A short PPO run (stage base, the paper's PPO settings) and a short DAgger run at
     ``envs``, each timed over ``rollouts`` rollouts after a first, untimed one. With
     ``compile`` each learner first checks whether ``torch.compile`` makes its update faster
     (TrainConfig.compile); ``*_first_update_s`` is that check plus the first update, apart from
-    the steady-state ``*_update_s`` and ``*_env_steps_per_s``."""
+    the steady-state ``*_update_s`` and ``*_env_steps_per_s``.
+
+    ``ranks`` > 1: each learner also on that many ranks of this machine (gloo), sharing the
+    same envs and threads between them (``envs // ranks`` and ``threads // ranks``, at least
+    one, each), reported as ``ranks_*`` with the ratio of their env-steps/s to one process's:
+    what distributing gains over threading on the same cores."""
     from dnav_ros.train.dagger import imitate
     from dnav_ros.train.trainer import train
 
     if rollouts < 1:
         raise ValueError("bench_train: time at least one rollout")
+    if envs % ranks:
+        raise ValueError(f"bench_train: {envs} envs do not split over {ranks} ranks")
     base = TrainConfig(envs=envs, timesteps=32 * (rollouts + 1), log_seconds=0.0,
                        threads=threads, checkpoint_minutes=1e9, compile=compile)
     report: dict = {"bench": "train", "envs": envs, "rollouts_timed": rollouts}
@@ -70,6 +78,36 @@ def bench_train(envs: int, rollouts: int, sim_workers: int, threads: int,
             learn(tcfg, Path(tmp) / name)
             figures = _learner(Path(tmp) / name, envs, tcfg.rollouts)
             report.update({f"{name}_{key}": value for key, value in figures.items()})
-    report.update(sim_workers=sim_workers, threads=threads, compile=compile,
+            if ranks > 1:
+                run = Path(tmp) / f"{name}_ranks"
+                _on_ranks(dataclasses.replace(
+                    tcfg, envs=envs // ranks, threads=max(1, threads // ranks),
+                    sim_workers=max(1, tcfg.sim_workers // ranks)), run, ranks)
+                split = _learner(run, envs, tcfg.rollouts)
+                report[f"ranks_{name}_env_steps_per_s"] = split["env_steps_per_s"]
+                report[f"ranks_{name}_update_s"] = split["update_s"]
+                report[f"ranks_{name}_speedup"] = round(
+                    split["env_steps_per_s"] / figures["env_steps_per_s"], 3)
+    report.update(sim_workers=sim_workers, threads=threads, compile=compile, ranks=ranks,
                   torch_threads=torch.get_num_threads(), load_avg_1m=round(os.getloadavg()[0], 2))
     return report
+
+
+def _on_ranks(tcfg: TrainConfig, run: Path, ranks: int) -> None:
+    """``dnav train`` of ``tcfg`` on ``ranks`` local ranks (:func:`distributed.launch_local`)
+    of this very package (not another installed copy), waiting for all of them."""
+    import dnav_ros
+    from dnav_ros.train import distributed
+
+    flags = ["--stage", tcfg.stage, "--run", str(run)]
+    for name in ("envs", "timesteps", "threads", "sim_workers", "log_seconds",
+                 "checkpoint_minutes", "dagger_buffer"):
+        flags += ["--" + name.replace("_", "-"), str(getattr(tcfg, name))]
+    flags.append("--compile" if tcfg.compile else "--no-compile")
+    here = str(Path(dnav_ros.__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
+    procs = distributed.launch_local(["-m", "dnav_ros.cli", "train", *flags], ranks,
+                                     env={"PYTHONPATH": path}, stdout=subprocess.DEVNULL)
+    codes = [proc.wait() for proc in procs]
+    if any(codes):
+        raise RuntimeError(f"bench train on {ranks} ranks: exit codes {codes}")

@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     b.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
                    help="check torch.compile against eager and keep the faster, as training "
                    "does (TrainConfig.compile)")
+    b.add_argument("--ranks", type=int, default=1,
+                   help="also train on this many local ranks (gloo), the envs and threads "
+                   "shared between them, and report the ratio to one process")
     b.add_argument("--json", action="store_true", help="print one JSON line")
     b.set_defaults(func=_bench)
     p = sub.add_parser(
@@ -76,7 +79,7 @@ def _bench(args: argparse.Namespace) -> int:
     from dnav_ros.train.bench import bench_train
 
     print_report(bench_train(args.envs, args.rollouts, args.sim_workers, args.threads,
-                             args.compile), args.json)
+                             args.compile, args.ranks), args.json)
     return 0
 
 

@@ -18,7 +18,12 @@ from __future__ import annotations
 
 import datetime
 import os
+import socket
+import subprocess
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 import torch.distributed as dist
@@ -152,3 +157,22 @@ def broadcast_module(module: torch.nn.Module) -> None:
         return
     for tensor in [*module.parameters(), *module.buffers()]:
         dist.broadcast(tensor.data, 0)
+
+
+def launch_local(argv: Sequence[str], world: int, cwd: str | Path | None = None,
+                 env: dict[str, str] | None = None, **popen: object) -> list[subprocess.Popen]:
+    """``world`` ranks of ``python argv`` on this machine with the variables torchrun sets
+    (and ``env``'s), meeting on 127.0.0.1 (gloo over the loopback only, a free port): what
+    ``dnav bench train --ranks`` and the tests start, without torchrun's agent between."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    procs = []
+    for rank in range(world):
+        variables = {**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo",
+                     "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), **(env or {})}
+        if world > 1:
+            variables.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank))
+        procs.append(subprocess.Popen([sys.executable, *argv], env=variables, cwd=cwd,
+                                      **popen))
+    return procs
