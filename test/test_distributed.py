@@ -117,6 +117,7 @@ def test_a_rank_that_dies_or_is_stopped_ends_every_rank(tmp_path, how):
         started = time.monotonic()
         out, _ = procs[0].communicate(timeout=60.0)
         took = time.monotonic() - started
+        procs[1].communicate(timeout=60.0)
     finally:
         for proc in procs:
             proc.kill()
