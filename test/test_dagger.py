@@ -213,3 +213,37 @@ def test_no_fit_before_the_buffer_holds_the_warm_up_labels(tmp_path):
         mse[warmup] = [json.loads(x)["imitation_mse"] for x in lines]
     assert np.isfinite(mse[0][4]) and np.isfinite(mse[96][-1])  # fits every 4 ticks
     assert np.isnan(mse[96][-2]) and all(np.isnan(x) for x in mse[200])
+
+
+def test_the_learning_rate_warms_up_over_the_first_fit_steps_and_stays_warm_on_resume():
+    """dagger_lr_warmup_steps 4: the fit steps run at 1/4, 2/4, 3/4 of the rate, then all of
+    it, counted over the run (a resumed run's counters), not over the process."""
+    from collections import deque
+
+    from dnav_ros.policy.config import NetworkConfig
+    from dnav_ros.policy.network import DNavNetwork
+    from dnav_ros.train.dagger import _fit
+
+    pcfg = PerceptionConfig()
+    env = NavEnv(load_scenario("simple_dynamic"), pcfg, batch_size=8, seed=0, device="cpu")
+    buffer = LabelBuffer(pcfg, capacity=8)
+    buffer.add(env.reset(), torch.zeros(8, 3))
+    tcfg = TrainConfig(stage="imitate", dagger_batch=8, dagger_learning_rate=1e-3,
+                       dagger_lr_warmup_steps=4, compile=False)
+    network = DNavNetwork(pcfg, NetworkConfig())
+    optimizer = torch.optim.Adam(network.parameters(), lr=tcfg.dagger_learning_rate)
+    rates = []
+    step = optimizer.step
+
+    def record(*args, **kwargs):
+        rates.append(optimizer.param_groups[0]["lr"])
+        return step(*args, **kwargs)
+
+    optimizer.step = record
+    counters = {"samples": 0, "owed": 8 * 6.0}
+    _fit(tcfg, network, optimizer, buffer, torch.Generator().manual_seed(0), counters, deque())
+    assert rates == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
+    rates.clear()
+    resumed = {"samples": 2 * 8, "owed": 8.0}  # two steps done before a resume
+    _fit(tcfg, network, optimizer, buffer, torch.Generator().manual_seed(0), resumed, deque())
+    assert rates == pytest.approx([7.5e-4])

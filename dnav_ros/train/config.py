@@ -92,6 +92,11 @@ class TrainConfig:
     # labels all come from the first seconds of episodes: fitting a trained student on those
     # alone pulls it toward take-off states and away from everything else it had learnt.
     dagger_warmup_labels: int = 0
+    # Fit steps over which the learning rate rises linearly from 0 to dagger_learning_rate
+    # (counted over the whole run, resumes included). Adam's first steps move every parameter
+    # by about the learning rate whatever its gradient (the moment estimates start at that
+    # gradient), which perturbs a trained student everywhere at once; 0: no warm-up.
+    dagger_lr_warmup_steps: int = 0
     # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
     # with the visible radius = the student's sensing radius).
     expert: str = ""

@@ -323,9 +323,15 @@ def _fit(
 ) -> None:
     """Minibatch steps (:func:`fit_step`) for the samples owed: ``dagger_updates_per_label``
     per label this rank collected, ``dagger_batch`` per step on each rank (every rank takes the
-    same number of steps: they collect alike)."""
+    same number of steps: they collect alike), the learning rate warmed up over the run's first
+    ``dagger_lr_warmup_steps`` steps."""
     batch, world = tcfg.dagger_batch, distributed.current().world_size
     while counters["owed"] >= batch and buffer.size >= batch:
+        if tcfg.dagger_lr_warmup_steps:
+            done = counters["samples"] / (batch * world)  # fit steps so far
+            for group in optimizer.param_groups:
+                group["lr"] = tcfg.dagger_learning_rate * min(
+                    1.0, (done + 1) / tcfg.dagger_lr_warmup_steps)
         inputs, labels, weights = buffer.sample(batch, gen)
         losses.append(fit_step(network, optimizer, inputs, labels, weights, tcfg.grad_norm_clip))
         counters["samples"] += batch * world
