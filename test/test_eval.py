@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 
 from dnav_ros.eval.baselines import PotentialField
@@ -183,3 +184,25 @@ def test_the_shield_stops_a_controller_that_flies_into_everything():
     assert 0.0 < shielded["shield_rate"] < 1.0
     shield = vehicle_shield(scenario_for_eval("forest"), 3.0)  # the forest's slow vehicle
     assert (shield.tau, shield.max_accel, shield.hold) == (0.5, 4.0, 0.2)
+
+
+def test_a_hovering_model_disagrees_with_a_teacher_that_flies_to_the_goal(tmp_path):
+    """dnav eval --teacher: a model that hovers in an empty arena is as far from the teacher as
+    the teacher's forward command (the label's square, the other axes small), and the teacher
+    never reverses there."""
+    from dnav_ros.eval.teacher import teacher_agreement
+    from dnav_ros.sim.config import load_scenario
+
+    scenario = tmp_path / "open.yaml"
+    scenario.write_text("name: open\nworld:\n  n_static: 0\n")
+    pcfg = PerceptionConfig()
+
+    def hover(depth, points, mask, state):
+        return torch.zeros(depth.shape[0], 3)
+
+    out = teacher_agreement(hover, pcfg, load_scenario(str(scenario)), "", envs=8, ticks=40,
+                            seed=100)
+    forward, left, up = out["disagreement_forward_left_up"]
+    assert out["disagreement"] == pytest.approx(forward + left + up, abs=1e-3)
+    assert forward > 0.3 and forward > 5 * (left + up)
+    assert out["reversal_rate"] == 0.0 and out["labels"] == 320

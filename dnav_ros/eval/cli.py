@@ -50,6 +50,11 @@ def register(sub: argparse._SubParsersAction, bench_sub: argparse._SubParsersAct
     e.add_argument("--shield", action="store_true",
                    help="fly the model behind the navigator's safety shield, set for the "
                    "scenario's vehicle (docs/shield.md); reports its intervention rate")
+    e.add_argument("--teacher", metavar="YAML",
+                   help="instead: fly the model --episodes envs x --ticks ticks, label every "
+                   "tick with this DAgger teacher (ExpertConfig YAML, 'default' for the "
+                   "defaults) and report their disagreement and the teacher's reversals")
+    e.add_argument("--ticks", type=int, default=300, help="ticks per env with --teacher")
     e.add_argument("--json", action="store_true", help="print one JSON line")
     e.set_defaults(func=_eval)
 
@@ -97,6 +102,8 @@ def _eval(args: argparse.Namespace) -> int:
     from dnav_ros.eval.benchmark import Row, run_row
 
     torch.set_num_threads(max(1, torch.get_num_threads()))
+    if args.teacher:
+        return _teacher(args)
     row = Row("-", args.model or args.baseline, args.scenario, model=args.model,
               baseline=args.baseline,
               way_goal=None if args.way_goal is None else args.way_goal == "on",
@@ -125,6 +132,29 @@ def _eval(args: argparse.Namespace) -> int:
     }
     if args.shield:
         line["shield_rate"] = result["shield_rate"]["mean"]
+    print_report(line, args.json)
+    return 0
+
+
+def _teacher(args: argparse.Namespace) -> int:
+    import sys
+
+    from dnav_ros.eval.evaluate import scenario_for_eval
+    from dnav_ros.eval.teacher import teacher_agreement
+    from dnav_ros.policy import load_policy
+
+    if args.model is None:
+        print("dnav eval: --teacher compares a model's flights with a teacher (--model)",
+              file=sys.stderr)
+        return 2
+    policy = load_policy(args.model)
+    sim = scenario_for_eval(args.scenario, args.odom_noise, args.range_noise,
+                            args.odom_white_noise)
+    teacher = "" if args.teacher == "default" else args.teacher
+    line = {"scenario": args.scenario, "model": args.model, "teacher": args.teacher,
+            "envs": args.episodes, "ticks": args.ticks, "seed": args.seed,
+            **teacher_agreement(policy.module, policy.perception, sim, teacher, args.episodes,
+                                args.ticks, args.seed)}
     print_report(line, args.json)
     return 0
 
