@@ -5,8 +5,10 @@ stopped. No real training: a few steps of a few envs."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -133,3 +135,13 @@ def test_a_rank_that_dies_or_is_stopped_ends_every_rank(tmp_path, how):
     else:
         assert procs[0].returncode == 0 and procs[1].returncode == 0, out[-3000:]
         assert "stopped (a signal on another rank)" in out, out[-3000:]
+
+
+def test_the_benchmark_refuses_to_train_under_torchrun():
+    """`dnav benchmark --train` trains in-process: under torchrun every rank would train and
+    write the same stages, so it says what to use instead."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "WORLD_SIZE": "2", "RANK": "1",
+           "LOCAL_RANK": "1"}
+    out = subprocess.run([sys.executable, "-m", "dnav_ros.cli", "benchmark", "--train", "Top-1"],
+                         env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "dnav train under torchrun" in out.stderr, out.stderr

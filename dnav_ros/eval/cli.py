@@ -168,7 +168,14 @@ def _benchmark(args: argparse.Namespace) -> int:
     tables, models = tuple(args.tables), Path(args.models)
     if args.train:
         from dnav_ros.config import ConfigError
+        from dnav_ros.train import distributed
         from dnav_ros.train.variants import Interrupted, train_variant
+
+        if distributed.from_environment().distributed:
+            # Each rank would train and write the same stages on its own.
+            print("dnav benchmark --train runs in one process; to train a stage on several "
+                  "ranks use dnav train under torchrun (docs/training.md)", file=sys.stderr)
+            return 2
 
         if args.only:
             print("dnav benchmark: --train measures the rows it trains; --only does not apply",
