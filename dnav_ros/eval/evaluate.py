@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, history_scans, shield
+from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, shield_history
 from dnav_ros.perception.config import PerceptionConfig
 from dnav_ros.perception.observation import (
     Observation,
@@ -108,15 +108,13 @@ class ShieldedController:
         back = np.minimum(np.minimum(cfg.previous_frame, env.pcfg.history - 1),
                           (env.steps + env.phase) // env.scan_every)
         for i in range(env.batch_size):
-            scans = history_scans(env.history, i, position[i], int(back[i]))
             if fresh[i]:
                 self.memory[i].clear()
             if age[i] == 0 or fresh[i]:  # a new scan this tick
-                self.memory[i].remember(scans.points, position[i], env.steps[i] * env.cfg.dt)
-            scans = scans.with_unseen(self.memory[i].unseen(position[i]))
-            out = shield(velocity[i], env.motion.velocity[i], scans.points, scans.previous, cfg,
-                         offset=scans.offset, dt=back[i] * env.scan_every * env.cfg.dt,
-                         age=age[i])
+                self.memory[i].remember_newest(env.history, i, env.steps[i] * env.cfg.dt)
+            out = shield_history(velocity[i], env.motion.velocity[i], env.history, i,
+                                 position[i], int(back[i]), self.memory[i], cfg,
+                                 dt=back[i] * env.scan_every * env.cfg.dt, age=age[i])
             changed[i] = out.intervened
             velocity[i] = out.command
         self.ticks += 1.0

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from dnav_ros.eval.scan_sequence import Scan, scan_sequence
-from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, history_scans, shield
+from dnav_ros.navigator.shield import ScanMemory, ShieldConfig, shield_history
 from dnav_ros.perception import PerceptionConfig, ScanHistory, observe
 from dnav_ros.policy import DNavNetwork, LoadedPolicy, NetworkConfig, export_policy, load_policy
 
@@ -86,12 +86,10 @@ def run_ticks(
                 stamps.append(scan.stamp)
                 back = min(shield_cfg.previous_frame, cfg.history - 1, i)
                 t3 = time.perf_counter()
-                scans = history_scans(history, 0, scan.position, back)
-                memory.remember(scans.points, scan.position, scan.stamp)  # as the node does
-                scans = scans.with_unseen(memory.unseen(scan.position))
-                velocity = torch.from_numpy(shield(
-                    velocity, scan.velocity, scans.points, scans.previous, shield_cfg,
-                    offset=scans.offset, dt=scan.stamp - stamps[i - back]).command)
+                memory.remember_newest(history, 0, scan.stamp)  # as the node does
+                velocity = torch.from_numpy(shield_history(
+                    velocity, scan.velocity, history, 0, scan.position, back, memory,
+                    shield_cfg, dt=scan.stamp - stamps[i - back]).command)
                 times.shield_ms.append((time.perf_counter() - t3) * 1e3)
             if on_tick is not None:
                 on_tick(i, scan, velocity)

@@ -22,9 +22,8 @@ from dnav_ros.navigator.config import NavigatorConfig
 from dnav_ros.navigator.shield import (
     ScanMemory,
     ShieldInfo,
-    history_scans,
     load_config,
-    shield,
+    shield_history,
 )
 from dnav_ros.perception import (
     MotionEstimator,
@@ -156,9 +155,12 @@ class NavigatorCore:
                 obs = observe(self.pcfg, history, zero, zero, zero, torch.tensor([[10.0, 0, 0]]),
                               torch.tensor([True]))
                 self.policy.act(obs)
-            if self.shield is not None:
-                shield(np.array([1.0, 0.0, 0.0]), np.zeros(3), scan.numpy(), scan.numpy(),
-                       self.shield, dt=0.1)
+            if self.shield is not None:  # as tick runs it: the memory's kernels too
+                memory = ScanMemory(self.shield)
+                for stamp in (0.0, 0.1):
+                    memory.remember_newest(history, 0, stamp)
+                shield_history(np.array([1.0, 0.0, 0.0]), np.zeros(3), history, 0, zero[0],
+                               1, memory, self.shield, dt=0.1)
         return time.perf_counter() - start
 
     # ------------------------------------------------------------------------------ inputs
@@ -259,10 +261,7 @@ class NavigatorCore:
         self.cloud_received, self.cloud_stamp = cloud.received, cloud.stamp
         self.scan_stamps.append(cloud.stamp)
         if self.memory is not None:  # the levelled scan just stored, and where it was taken
-            newest = int(self.history.head[0])
-            count = int(self.history.counts[0, newest])
-            self.memory.remember(self.history.points[0, newest, :, :count].T.numpy(),
-                                 self.history.positions[0, newest].numpy(), cloud.stamp)
+            self.memory.remember_newest(self.history, 0, cloud.stamp)
         self.pending = None
         self.push_ms += (time.perf_counter() - t0) * 1e3
 
@@ -388,13 +387,10 @@ class NavigatorCore:
         # holds copies of its first scan: no interval, a static world).
         stamps = self.scan_stamps
         back = max(0, min(self.shield.previous_frame, len(stamps) - 1))
-        position = self.motion.position[0]
-        scans = history_scans(self.history, 0, position, back)
-        scans = scans.with_unseen(self.memory.unseen(position))
-        checked = shield(velocity, self.motion.velocity[0], scans.points, scans.previous,
-                         self.shield, offset=scans.offset,
-                         dt=stamps[-1] - stamps[-1 - back] if stamps else 0.0,
-                         age=max(now - self.cloud_received, 0.0))
+        checked = shield_history(velocity, self.motion.velocity[0], self.history, 0,
+                                 self.motion.position[0], back, self.memory, self.shield,
+                                 dt=stamps[-1] - stamps[-1 - back] if stamps else 0.0,
+                                 age=max(now - self.cloud_received, 0.0))
         latency["shield_ms"] = (time.perf_counter() - t3) * 1e3
         if checked.intervened:
             self.interventions += 1

@@ -313,6 +313,14 @@ class ScanMemory:
             cfg.memory_voxel, self.keys, self.points, self.stamps, float(stamp), cfg.memory_s)
         self.newest = float(stamp)
 
+    def remember_newest(self, history: ScanHistory, env: int, stamp: float) -> None:
+        """:meth:`remember` the scan env ``env`` of ``history`` stored last (its points, not the
+        padding), where it was taken: what the navigator does with each new cloud."""
+        newest = int(history.head[env])
+        count = int(history.counts[env, newest])
+        self.remember(_numpy(history.points[env, newest, :, :count]).T,
+                      _numpy(history.positions[env, newest]), stamp)
+
     def unseen(self, position: Any) -> np.ndarray:
         """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
         memory radius and below the sensor's lowest beam plus the band, of voxels the newest
@@ -353,6 +361,19 @@ def history_scans(history: ScanHistory, env: int, position: Any, frame: int) -> 
     points = _rows(stored[current, :, : counts[current]], positions[current] - now)
     previous = _rows(stored[earlier, :, : counts[earlier]], np.zeros(3, np.float32))
     return Scans(points, previous, positions[earlier] - now)
+
+
+def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, position: Any,
+                   frame: int, memory: ScanMemory | None, cfg: ShieldConfig = DEFAULT, *,
+                   dt: float, age: float = 0.0) -> ShieldResult:
+    """:func:`shield` as the navigator runs it on env ``env`` of a perception history: the
+    current scan and the one ``frame`` scans back (:func:`history_scans`, ``dt`` s apart) for
+    the UAV at ``position`` now, with what ``memory`` holds out of sight joined to both."""
+    scans = history_scans(history, env, position, frame)
+    if memory is not None:
+        scans = scans.with_unseen(memory.unseen(position))
+    return shield(command, velocity, scans.points, scans.previous, cfg, offset=scans.offset,
+                  dt=dt, age=age)
 
 
 def _rows(columns: np.ndarray, shift: np.ndarray) -> np.ndarray:
