@@ -60,7 +60,8 @@ def test_bench_perception_prints_one_json_line():
     ).stdout.strip().splitlines()
     result = json.loads(out[-1])
     for key in ("data_process_ms_median", "data_process_ms_p99", "action_ms_median",
-                "total_ms_median", "total_ms_p99", "shield_ms_median", "shield_ms_p99"):
+                "total_ms_median", "total_ms_p99", "shield_ms_median", "shield_ms_p99",
+                "shield_memory_ms_median", "shield_memory_ms_p99"):
         assert result[key] > 0
     assert result["threads"] == 1 and result["points"] == 2000
 

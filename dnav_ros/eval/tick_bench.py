@@ -28,6 +28,12 @@ class TickTimes:
     action_ms: list[float] = field(default_factory=list)
     total_ms: list[float] = field(default_factory=list)
     shield_ms: list[float] = field(default_factory=list)  # after the tick, when it runs
+    # The shield's memory taking in each new scan: in the node, once per cloud in its callback
+    # (push), not in the tick; here every tick has a new scan.
+    shield_memory_ms: list[float] = field(default_factory=list)
+
+
+TIMED = ("data_process_ms", "action_ms", "total_ms", "shield_ms", "shield_memory_ms")
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -87,10 +93,12 @@ def run_ticks(
                 back = min(shield_cfg.previous_frame, cfg.history - 1, i)
                 t3 = time.perf_counter()
                 memory.remember_newest(history, 0, scan.stamp)  # as the node does
+                t4 = time.perf_counter()
+                times.shield_memory_ms.append((t4 - t3) * 1e3)
                 velocity = torch.from_numpy(shield_history(
                     velocity, scan.velocity, history, 0, scan.position, back, memory,
                     shield_cfg, dt=scan.stamp - stamps[i - back]).command)
-                times.shield_ms.append((time.perf_counter() - t3) * 1e3)
+                times.shield_ms.append((time.perf_counter() - t4) * 1e3)
             if on_tick is not None:
                 on_tick(i, scan, velocity)
     return times
@@ -98,7 +106,7 @@ def run_ticks(
 
 def summarise(times: TickTimes, warmup: int) -> dict[str, float]:
     out: dict[str, float] = {}
-    for name in ("data_process_ms", "action_ms", "total_ms", "shield_ms"):
+    for name in TIMED:
         values = getattr(times, name)[warmup:]
         if not values:
             continue
@@ -127,7 +135,7 @@ def bench_perception(
             scans = scan_sequence(points=points, seed=seed + r)
             block = run_ticks(policy, scans, ticks // rounds + warmup, goal, backend=path,
                               shield_cfg=shield_cfg)
-            for name in ("data_process_ms", "action_ms", "total_ms", "shield_ms"):
+            for name in TIMED:
                 getattr(times[path], name).extend(getattr(block, name)[warmup:])
     out = {
         "benchmark": "perception",
