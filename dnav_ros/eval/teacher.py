@@ -35,21 +35,20 @@ def teacher_agreement(module: Callable[..., torch.Tensor], pcfg: PerceptionConfi
     env = NavEnv(sim, pcfg, envs, EVAL_SEED_BASE + 1000 * seed, device="cpu")
     obs = env.reset()
     squared, turns = [], []
-    previous = None
+    previous = previous_speed = None
     with torch.inference_mode():
         for _ in range(ticks):
             label = expert.act(env)
             action = module(obs.depth, obs.points, obs.point_mask, obs.state)
             squared.append(((label - action) ** 2).numpy())
             horizontal = label[:, :2].numpy()
+            speed = np.linalg.norm(horizontal, axis=1)
             if previous is not None:
                 same = np.asarray(env.steps) > 0  # the previous label is this episode's
-                norms = np.linalg.norm(horizontal, axis=1) * np.linalg.norm(previous, axis=1)
-                moving = same & (np.linalg.norm(horizontal, axis=1) > MOVING) & (
-                    np.linalg.norm(previous, axis=1) > MOVING)
-                cos = (horizontal * previous).sum(1) / np.maximum(norms, 1e-9)
-                turns.append(cos[moving] < 0.0)  # more than 90 deg
-            previous = horizontal
+                moving = same & (speed > MOVING) & (previous_speed > MOVING)
+                # More than 90 deg between them: a negative dot product.
+                turns.append((horizontal * previous).sum(1)[moving] < 0.0)
+            previous, previous_speed = horizontal, speed
             obs = env.step(action).obs
     per_axis = np.concatenate(squared).mean(0)
     reversals = np.concatenate(turns)
