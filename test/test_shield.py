@@ -15,7 +15,6 @@ import torch
 from dnav_ros.navigator.shield import (
     DEFAULT,
     ScanMemory,
-    Scans,
     ShieldConfig,
     brake_command,
     estimate_motion,
@@ -124,13 +123,10 @@ def closed_loop(world: World, command, p0, v0, duration: float, shielded: bool =
         wanted = np.asarray(command(p), float)
         if shielded:
             before, there, previous = scans[max(len(scans) - 1 - back, 0)]
-            view = Scans(points + (where - p), previous, there - p)
-            if memory:
-                view = view.with_unseen(remembered.unseen(p))
-            extra = {}
+            extra = dict(unseen=remembered.unseen(p)) if memory else {}
             if len(scans) > back:
-                extra = dict(previous=view.previous, offset=view.offset, dt=taken - before)
-            out, intervened, _ = shield(wanted, v, view.points, cfg=cfg, age=t - taken,
+                extra.update(previous=previous, offset=there - p, dt=taken - before)
+            out, intervened, _ = shield(wanted, v, points + (where - p), cfg=cfg, age=t - taken,
                                         **extra)
             changed += intervened
             deviation = max(deviation, float(np.linalg.norm(out - wanted)))
@@ -386,23 +382,45 @@ def test_config_is_checked():
     assert dataclasses.replace(DEFAULT, max_speed=2.0).candidates().max() == pytest.approx(2.0)
 
 
-def test_history_scans_shift_the_current_scan_to_the_uav_now_and_offset_the_earlier():
-    """Eq. 3's shift: a point seen 2 m ahead from x = 0, the UAV now at x = 0.5, is 1.5 m ahead;
-    the scan two back, taken from x = -0.5, keeps its coordinates with offset -1 m."""
-    from dnav_ros.navigator.shield import history_scans
+def test_the_navigators_path_reads_the_history_as_the_shield_reads_hand_built_clouds():
+    """shield_history (the navigator's path: the kernel reads the history's own storage) gives
+    what shield gives on the clouds built by hand: the current scan shifted to the UAV now
+    (eq. 3's shift), the scan ``frame`` back at its offset (at most the oldest), the memory's
+    unseen points joined to both. A box crossing at 2 m/s toward the path, others ahead, one
+    whose top the Mid-360's lowest beam loses: the command is changed, by the motion estimate
+    too."""
+    from dnav_ros.navigator.shield import shield_history
     from dnav_ros.perception import PerceptionConfig, ScanHistory
 
+    world = World([((2.0, -3.0, 0.5), (2.6, -2.4, 1.5), (0.0, 2.0, 0.0)),
+                   ((3.0, 0.6, 0.0), (3.4, 1.0, 1.1), (0.0, 0.0, 0.0)),
+                   ((1.0, -0.4, 0.0), (1.6, 0.4, 0.85), (0.0, 0.0, 0.0))])  # its top leaves
+    # the scan as the UAV comes near
+    rng = np.random.default_rng(3)
     history = ScanHistory(PerceptionConfig(history=3))
-    for x in (-0.5, -0.25, 0.0):
-        history.push(torch.tensor([[[2.0, 0.0, 0.0], [0.0, 3.0, 0.0]]]), None,
-                     torch.eye(3)[None], torch.tensor([[x, 0.0, 1.0]]))
-    scans = history_scans(history, 0, [0.5, 0.0, 1.0], frame=2)
-    np.testing.assert_allclose(scans.points, [[1.5, 0, 0], [-0.5, 3, 0]], atol=1e-6)
-    np.testing.assert_allclose(scans.previous, [[2.0, 0, 0], [0.0, 3, 0]], atol=1e-6)
-    np.testing.assert_allclose(scans.offset, [-1.0, 0.0, 0.0], atol=1e-6)
-    # More frames back than the history holds: the oldest.
-    np.testing.assert_allclose(history_scans(history, 0, [0.5, 0, 1], 9).offset, [-1.0, 0, 0],
-                               atol=1e-6)
+    memory = ScanMemory(DEFAULT)
+    taken = []
+    for k, x in enumerate((-0.3, -0.15, 0.0)):
+        eye = np.array([x, 0.0, 1.0])
+        scan = world.scan(0.1 * k, eye, rng).astype(np.float32)
+        scan = scan[scan[:, 2] >= np.hypot(scan[:, 0], scan[:, 1]) * math.tan(math.radians(-7))]
+        history.push(torch.from_numpy(scan)[None], None, torch.eye(3)[None],
+                     torch.from_numpy(eye[None]).float())
+        memory.remember_newest(history, 0, 0.1 * k)
+        taken.append((eye, scan))
+    now = np.array([0.1, 0.0, 1.0])
+    command, velocity = np.array([3.0, 0.0, 0.0]), np.array([1.5, 0.0, 0.0])
+    unseen = memory.unseen(now)
+    assert len(unseen) > 0  # earlier scans' points below the beam band: joined to both
+    for frame, back in ((2, 0), (9, 0), (1, 1)):
+        fast = shield_history(command, velocity, history, 0, now, frame, memory, dt=0.1,
+                              age=0.05)
+        (eye, scan), (there, previous) = taken[2], taken[back]
+        slow = shield(command, velocity, scan + (eye - now), previous, offset=there - now,
+                      dt=0.1, age=0.05, unseen=unseen)
+        assert fast.intervened and fast.info.moving > 0, fast
+        np.testing.assert_allclose(fast.command, slow.command, atol=1e-5)
+        assert fast.info == slow.info
 
 
 def test_the_shield_settings_file_is_the_defaults_and_the_speed_is_the_models(tmp_path):

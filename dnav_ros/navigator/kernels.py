@@ -26,7 +26,10 @@ One call per tick, serial (the onboard tick runs on one thread), in four passes:
    first violation comes later.
 
 Parameters come as one float64 vector laid out by the index constants below
-(:meth:`~dnav_ros.navigator.shield.ShieldConfig.kernel_params`).
+(:meth:`~dnav_ros.navigator.shield.ShieldConfig.kernel_params`). Clouds come coordinate-major
+[3,N] with a count of the columns that hold points, as the perception history stores a scan:
+the navigator's shield reads the history's storage and the memory's points where they are,
+with no per-tick copy or concatenation (about a sixth of the shield's time at 20,000 points).
 """
 
 from __future__ import annotations
@@ -87,30 +90,39 @@ def _cube_cell(x, y, z, side):
     return np.int32((face * side + iv) * side + iu)
 
 
+@nb.njit(**INLINE)
+def _thinning(total, cap):
+    """The mask of :func:`_crop`'s "every k-th" beyond ``near``: k - 1 for k the largest power
+    of two with k cap <= total, so that fewer than 2 cap points remain beyond it however dense
+    the scan (a power of two, so that "every k-th" is a mask)."""
+    stride = 1
+    while 2 * stride * max(cap, 1) <= total:
+        stride *= 2
+    return stride - 1
+
+
 @nb.njit(**JIT)
-def _crop(points, sx, sy, sz, near, far, cap, index, kept):
-    """The points [N,3] that matter: finite and within ``far`` of the origin once shifted by s;
-    beyond ``near`` only every k-th input point, k the largest power of two with k cap <= N, so
-    that fewer than 2 cap remain beyond it however dense the scan (the motion estimate and the
-    moving points need no more; the static rollouts read within ``near``, at full density).
-    Their indices into ``index``, their shifted coordinates into ``kept`` [3,N]
-    (coordinate-major, so that the passes after this one vectorise). One branch-free pass.
-    Returns (count, non-finite points)."""
+def _crop(points, count, sx, sy, sz, near, far, mask, index, kept, at, base):
+    """The points that matter of the first ``count`` columns of ``points`` [3,>=count]
+    (coordinate-major, as the perception history stores a scan): finite and within ``far`` of
+    the origin once shifted by s; beyond ``near`` only those whose column has no bit of
+    ``mask`` (:func:`_thinning`; the motion estimate and the moving points need no more, the
+    static rollouts read within ``near``, at full density). Written into ``kept`` [3,*] from
+    column ``at`` on, their column plus ``base`` into ``index`` (and the mask applied to that
+    index: clouds cropped one after another are thinned as one). One branch-free pass.
+    Returns (the columns of ``kept`` now filled, non-finite points)."""
     far2, near2 = np.float32(far * far), np.float32(near * near)
     fx, fy, fz = np.float32(sx), np.float32(sy), np.float32(sz)
-    stride = 1  # a power of two, so that "every k-th" is a mask
-    while 2 * stride * max(cap, 1) <= points.shape[0]:
-        stride *= 2
-    mask = stride - 1
-    n = invalid = 0
-    for i in range(points.shape[0]):
-        x, y, z = points[i, 0] + fx, points[i, 1] + fy, points[i, 2] + fz
+    xs, ys, zs = points[0], points[1], points[2]
+    n, invalid = at, 0
+    for i in range(count):
+        x, y, z = xs[i] + fx, ys[i] + fy, zs[i] + fz
         d2 = x * x + y * y + z * z
         # Every point is written at n, n advances past the kept ones. NaN fails the
         # comparisons, inf exceeds the radius.
-        index[n] = i
+        index[n] = i + base
         kept[0, n], kept[1, n], kept[2, n] = x, y, z
-        n += (d2 <= far2) & ((d2 <= near2) | ((i & mask) == 0))
+        n += (d2 <= far2) & ((d2 <= near2) | (((i + base) & mask) == 0))
         invalid += not abs(x) + abs(y) + abs(z) < np.inf  # d2 overflows for finite 1e20
     return n, invalid
 
@@ -501,41 +513,58 @@ def static_reach(speed, prm):
 
 
 @nb.njit(**JIT)
-def _classify(points, prev, offset, dt, point_velocity, speed, prm):
+def _classify(scan, count, shift, unseen, prev, prev_count, offset, dt, point_velocity, speed,
+              prm):
     """Passes 1-3 (module docstring): the current scan cropped and bucketed, its moving points
-    flagged and given a velocity (from ``point_velocity`` [N,3] when given, else from ``prev``),
-    the movers thinned and grouped. ``prev`` [M,3] (M = 0: none) is levelled relative to where
-    it was taken, ``offset`` that position relative to the current one; ``speed`` the vehicle's
-    (m/s), which sets how far the static points matter. Returns the bucketed points and all
-    their flags, the movers, the number of non-finite points and of moving buckets, the grid's
-    size g and the static reach."""
+    flagged and given a velocity (from ``point_velocity`` [3,count] when given, else from
+    ``prev``), the movers thinned and grouped.
+
+    Clouds are coordinate-major, as the perception history stores them, and only their first
+    columns count: the current scan is ``scan`` [3,>=count] levelled and relative to the UAV
+    when taken, ``shift`` [3] that position relative to the UAV now (eq. 3); ``unseen`` [3,K]
+    static points relative to the UAV now, in both scans (the memory's, out of sight); ``prev``
+    [3,>=prev_count] (0: none) the earlier scan relative to where it was taken, ``offset`` that
+    position relative to now; ``speed`` the vehicle's (m/s), which sets how far the static
+    points matter. Returns the bucketed points and all their flags (input indices: the scan's
+    columns, then count + the unseen ones'), the movers, the number of non-finite points and of
+    moving buckets, and the grid's size g."""
     radius, cell, cap = prm[RADIUS], prm[CELL], int(prm[MAX_POINTS])
     g = max(math.ceil(2.0 * radius / cell - 1e-9), 1)
     reach = min(static_reach(speed, prm), radius)
-    index, kept = np.empty(points.shape[0], np.int32), np.empty((3, points.shape[0]), np.float32)
-    n, invalid = _crop(points, 0.0, 0.0, 0.0, reach, radius, cap, index, kept)
+    k = unseen.shape[1]
+    index, kept = np.empty(count + k, np.int32), np.empty((3, count + k), np.float32)
+    mask = _thinning(count + k, cap)
+    n, invalid = _crop(scan, count, shift[0], shift[1], shift[2], reach, radius, mask, index,
+                       kept, 0, 0)
+    n, bad = _crop(unseen, k, 0.0, 0.0, 0.0, reach, radius, mask, index, kept, n, count)
+    invalid += bad
     none = np.empty(0, np.float32)
     pts, src, start, occupied, box = _grid(kept, index[:n], 0.0, 0.0, 0.0, radius, cell, g,
                                            reach, none)
     moving = np.zeros(n, np.uint8)
     vel = np.zeros((n, 3), np.float32)
     n_cells = 0
-    if point_velocity.shape[0] == points.shape[0] and n > 0:
+    if point_velocity.shape[1] == count and count > 0 and n > 0:
         for j in range(n):
             i = src[j]
-            ux, uy, uz = point_velocity[i, 0], point_velocity[i, 1], point_velocity[i, 2]
+            if i >= count:  # an unseen point: static
+                continue
+            ux, uy, uz = point_velocity[0, i], point_velocity[1, i], point_velocity[2, i]
             u = math.sqrt(ux * ux + uy * uy + uz * uz)
             if u >= prm[MIN_SPEED] and u < np.inf:
                 moving[j] = 1
                 vel[j, 0], vel[j, 1], vel[j, 2] = ux, uy, uz
-    elif prev.shape[0] > 0 and n > 0 and dt > 0.0:
+    elif prev_count > 0 and n > 0 and dt > 0.0:
         ox, oy, oz = offset[0], offset[1], offset[2]
         side = int(prm[CUBE_SIDE])
         cube = np.full(6 * side * side, np.inf, np.float32)
-        size = prev.shape[0]
-        pindex, pkept = np.empty(size, np.int32), np.empty((3, size), np.float32)
+        pindex = np.empty(prev_count + k, np.int32)
+        pkept = np.empty((3, prev_count + k), np.float32)
         # Previous points a current one within the radius can have come from.
-        m, _ = _crop(prev, ox, oy, oz, 0.0, radius + _reach(dt, prm), cap, pindex, pkept)
+        far = radius + _reach(dt, prm)
+        pmask = _thinning(prev_count + k, cap)
+        m, _ = _crop(prev, prev_count, ox, oy, oz, 0.0, far, pmask, pindex, pkept, 0, 0)
+        m, _ = _crop(unseen, k, 0.0, 0.0, 0.0, 0.0, far, pmask, pindex, pkept, m, prev_count)
         ppts, _, pstart, _, _ = _grid(pkept, pindex[:m], ox, oy, oz, radius, cell, g, 0.0, cube)
         n_cells = _motion(pts, start, occupied, ppts, pstart, cube, ox, oy, oz, dt, prm, g,
                           moving, vel)
@@ -545,12 +574,15 @@ def _classify(points, prev, offset, dt, point_velocity, speed, prm):
 
 
 @nb.njit(**JIT)
-def motion_kernel(points, prev, offset, dt, prm, out):
-    """The velocity (m/s) pass 2 gives each point of ``points`` into ``out`` [N,3] (input order;
-    0 for static points and for those not considered). Returns the number of moving buckets."""
-    none = np.empty((0, 3), np.float32)
+def motion_kernel(scan, count, prev, prev_count, offset, dt, prm, out):
+    """The velocity (m/s) pass 2 gives each of the first ``count`` points of ``scan`` [3,*]
+    (relative to the UAV now; ``prev`` as for :func:`_classify`) into ``out`` [count,3] (input
+    order; 0 for static points and for those not considered). Returns the number of moving
+    buckets."""
+    zero = np.zeros(3)
     pts, src, _, _, _, _, moving, vel, _, _, _, _, n_cells, _ = _classify(
-        points, prev, offset, dt, none, 0.0, prm)
+        scan, count, zero, np.empty((3, 0), np.float32), prev, prev_count, offset, dt,
+        np.empty((3, 0), np.float32), 0.0, prm)
     out[:] = 0.0
     for j in range(pts.shape[1]):
         if moving[j]:
@@ -559,26 +591,29 @@ def motion_kernel(points, prev, offset, dt, prm, out):
 
 
 @nb.njit(**JIT)
-def shield_kernel(command, velocity, points, prev, offset, dt, age, point_velocity, fixed, scales,
-                  prm, out, stats):
+def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_count, offset, dt,
+                  age, point_velocity, fixed, scales, prm, out, stats):
     """The shielded command into ``out`` [3] and the statistics into ``stats`` [N_STATS];
     returns CLEAR (out = command), ADJUSTED, NO_SAFE or UNTRUSTED_CLOUD (out = the brake).
 
-    command, velocity [3] float64 (levelled axes, m/s); points [N,3] and prev [M,3] float32;
-    offset [3]; dt the scans' interval and age the current scan's (s); point_velocity [N,3]
-    float32 or [0,3]; fixed [K,3] the candidates that do not depend on the command, scales [S]
-    the factors of the command's slowed-down candidates."""
+    command, velocity [3] float64 (levelled axes, m/s); the clouds float32 as for
+    :func:`_classify` (scan, count, shift, unseen, prev, prev_count, offset); dt the scans'
+    interval and age the current scan's (s); point_velocity [3,count] float32 or [3,0]; fixed
+    [K,3] the candidates that do not depend on the command, scales [S] the factors of the
+    command's slowed-down candidates."""
     tau, accel, vmax, period = prm[TAU], prm[ACCEL], prm[VMAX], prm[PERIOD]
     speed = math.sqrt(velocity[0] ** 2 + velocity[1] ** 2 + velocity[2] ** 2)
     (pts, _, start, _, box, invalid, moving, _, mpos, mvel, gstart, gbox, n_cells,
-     g) = _classify(points, prev, offset, dt, point_velocity, speed, prm)
+     g) = _classify(scan, count, shift, unseen, prev, prev_count, offset, dt, point_velocity,
+                    speed, prm)
     stats[:] = 0.0
     stats[S_POINTS] = pts.shape[1]
     stats[S_INVALID] = invalid
     stats[S_MOVING_CELLS] = n_cells
     stats[S_MOVERS] = mpos.shape[0]
     vx, vy, vz = velocity[0], velocity[1], velocity[2]
-    if points.shape[0] > 0 and invalid > prm[UNTRUSTED] * points.shape[0]:
+    total = count + unseen.shape[1]
+    if total > 0 and invalid > prm[UNTRUSTED] * total:
         out[0], out[1], out[2] = _brake(vx, vy, vz, tau, accel, period)
         return UNTRUSTED_CLOUD
     n_moving = 0
@@ -675,23 +710,25 @@ KEY_BITS = 21
 
 
 @nb.njit(**JIT)
-def memory_remember(points, position, radius, voxel, keys, held, stamps, stamp, memory_s):
-    """:meth:`~dnav_ros.navigator.shield.ScanMemory.remember`: the new scan's points [N,3]
-    within ``radius`` of the UAV, moved to the world by ``position`` [3], one per ``voxel``
-    cube, merged with the held voxels [M] (sorted ``keys``, world points ``held`` [M,3],
-    ``stamps``) that are younger than ``memory_s`` at ``stamp``; where both have a voxel, the
-    new scan's point. Returns the new (keys, points, stamps), sorted by key."""
+def memory_remember(scan, count, position, radius, voxel, keys, held, stamps, stamp, memory_s):
+    """:meth:`~dnav_ros.navigator.shield.ScanMemory.remember`: the new scan's points (the first
+    ``count`` columns of ``scan`` [3,*], as the history stores it) within ``radius`` of the
+    UAV, moved to the world by ``position`` [3], one per ``voxel`` cube, merged with the held
+    voxels [M] (sorted ``keys``, world points ``held`` [M,3], ``stamps``) that are younger than
+    ``memory_s`` at ``stamp``; where both have a voxel, the new scan's point. Returns the new
+    (keys, points, stamps), sorted by key."""
     r2 = radius * radius
     m = 0
-    for i in range(points.shape[0]):  # false for non-finite points too
-        if points[i, 0] ** 2 + points[i, 1] ** 2 + points[i, 2] ** 2 < r2:
+    xs, ys, zs = scan[0], scan[1], scan[2]
+    for i in range(count):  # false for non-finite points too
+        if xs[i] ** 2 + ys[i] ** 2 + zs[i] ** 2 < r2:
             m += 1
     mask, inv = (1 << KEY_BITS) - 1, 1.0 / voxel
     world = np.empty((m, 3), np.float32)
     new = np.empty(m, np.int64)
     m = 0
-    for i in range(points.shape[0]):
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+    for i in range(count):
+        x, y, z = xs[i], ys[i], zs[i]
         if x * x + y * y + z * z < r2:
             wx, wy, wz = x + position[0], y + position[1], z + position[2]
             world[m, 0], world[m, 1], world[m, 2] = wx, wy, wz
@@ -736,8 +773,9 @@ def memory_remember(points, position, radius, voxel, keys, held, stamps, stamp, 
 def memory_unseen(held, stamps, newest, position, radius, slope):
     """:meth:`~dnav_ros.navigator.shield.ScanMemory.unseen`: the held world points [M,3] not
     seen by the newest scan (stamp < ``newest``), relative to ``position`` [3], within
-    ``radius`` and below the elevation whose tangent is ``slope``."""
-    out = np.empty((held.shape[0], 3), np.float32)
+    ``radius`` and below the elevation whose tangent is ``slope``; coordinate-major [3,K], as
+    the shield's kernel reads them."""
+    out = np.empty((3, held.shape[0]), np.float32)
     n = 0
     r2 = radius * radius
     for i in range(held.shape[0]):
@@ -746,6 +784,6 @@ def memory_unseen(held, stamps, newest, position, radius, slope):
         x, y, z = held[i, 0] - position[0], held[i, 1] - position[1], held[i, 2] - position[2]
         h2 = x * x + y * y
         if h2 + z * z < r2 and z < math.sqrt(h2) * slope:
-            out[n, 0], out[n, 1], out[n, 2] = x, y, z
+            out[0, n], out[1, n], out[2, n] = x, y, z
             n += 1
-    return out[:n].copy()
+    return out[:, :n].copy()

@@ -243,6 +243,7 @@ def _candidates(cfg: ShieldConfig) -> np.ndarray:
 
 
 DEFAULT = ShieldConfig()
+NO_POINTS = np.empty((3, 0), np.float32)  # a cloud of none, as the kernels read clouds
 
 
 class ShieldInfo(NamedTuple):
@@ -304,85 +305,64 @@ class ScanMemory:
         self.stamps = np.empty(0)  # s, when each voxel was last seen
         self.newest = -math.inf  # s, the latest scan's stamp: its points are in sight
 
-    def remember(self, points: np.ndarray, position: Any, stamp: float) -> None:
+    def remember(self, points: Any, position: Any, stamp: float) -> None:
         """A new scan [N,3], levelled and relative to the UAV at ``position`` [3] (world) when
-        it was taken at ``stamp`` (s); voxels not seen for more than ``memory_s`` are forgotten."""
-        cfg = self.cfg
-        self.keys, self.points, self.stamps = K.memory_remember(
-            np.asarray(_numpy(points), np.float32), _position(position), cfg.memory_radius,
-            cfg.memory_voxel, self.keys, self.points, self.stamps, float(stamp), cfg.memory_s)
-        self.newest = float(stamp)
+        it was taken at ``stamp`` (s); voxels not seen for more than ``memory_s`` are forgotten.
+        A malformed cloud is not remembered (the shield refuses it the same)."""
+        columns = _cloud(points)
+        if columns is not None:
+            self._remember(columns, columns.shape[1], position, stamp)
 
     def remember_newest(self, history: ScanHistory, env: int, stamp: float) -> None:
         """:meth:`remember` the scan env ``env`` of ``history`` stored last (its points, not the
         padding), where it was taken: what the navigator does with each new cloud."""
         newest = int(history.head[env])
-        count = int(history.counts[env, newest])
-        self.remember(_numpy(history.points[env, newest, :, :count]).T,
-                      _numpy(history.positions[env, newest]), stamp)
+        self._remember(_numpy(history.points[env, newest]), int(history.counts[env, newest]),
+                       _numpy(history.positions[env, newest]), stamp)
+
+    def _remember(self, scan: np.ndarray, count: int, position: Any, stamp: float) -> None:
+        cfg = self.cfg
+        self.keys, self.points, self.stamps = K.memory_remember(
+            scan, count, _position(position), cfg.memory_radius, cfg.memory_voxel, self.keys,
+            self.points, self.stamps, float(stamp), cfg.memory_s)
+        self.newest = float(stamp)
 
     def unseen(self, position: Any) -> np.ndarray:
         """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
         memory radius and below the sensor's lowest beam plus the band, of voxels the newest
-        scan (the current one) did not see."""
+        scan (the current one) did not see: :func:`shield`'s ``unseen``."""
+        return self._unseen(position).T
+
+    def _unseen(self, position: Any) -> np.ndarray:
+        """:meth:`unseen` coordinate-major [3,M], as the kernel reads it."""
         cfg = self.cfg
         slope = math.tan(math.radians(cfg.fov_min_deg + cfg.memory_band_deg))
         return K.memory_unseen(self.points, self.stamps, self.newest, _position(position),
                                cfg.memory_radius, slope)
 
 
-class Scans(NamedTuple):
-    """The shield's clouds, as :func:`shield` takes them."""
-
-    points: np.ndarray  # [N,3] the current scan, levelled, relative to the UAV now
-    previous: np.ndarray  # [M,3] an earlier scan, levelled, relative to the UAV then
-    offset: np.ndarray  # [3] m, where the earlier scan was taken relative to the UAV now
-
-    def with_unseen(self, unseen: np.ndarray) -> Scans:
-        """Remembered points now out of sight [M,3] (relative to the UAV now) joined to both
-        scans: static, where they are in one they are in the other."""
-        if not len(unseen):
-            return self
-        return Scans(np.concatenate((self.points, unseen)),
-                     np.concatenate((self.previous, unseen - self.offset)), self.offset)
-
-
-def history_scans(history: ScanHistory, env: int, position: Any, frame: int) -> Scans:
-    """The current scan and the one ``frame`` scans back (at most the oldest) of env ``env``
-    of a perception history, for the UAV at ``position`` [3] (world, m) now: eq. 3's shift
-    applied to the current scan, and the earlier one's offset. A history just (re)started
+def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, position: Any,
+                   frame: int, memory: ScanMemory | None, cfg: ShieldConfig = DEFAULT, *,
+                   dt: float, age: float = 0.0) -> ShieldResult:
+    """:func:`shield` as the navigator runs it on env ``env`` of a perception history, for the
+    UAV at ``position`` [3] (world, m) now: the current scan, shifted by where it was taken
+    relative to now (eq. 3), and the one ``frame`` scans back (at most the oldest; ``dt`` s
+    earlier) with its offset, with what ``memory`` holds out of sight joined to both. The kernel
+    reads the history's own storage: nothing is copied per tick. A history just (re)started
     holds copies of its first scan, which the motion estimate reads as a static world."""
-    # One numpy view each (torch's per-op overhead is most of this function's cost otherwise).
+    checked = _checked(command, velocity, cfg)
+    if isinstance(checked, ShieldResult):
+        return checked
+    c, v = checked
     stored, counts = _numpy(history.points[env]), _numpy(history.counts[env])
     positions = _numpy(history.positions[env])
     head, frames = int(history.head[env]), history.cfg.history
     current, earlier = head, (head - min(frame, frames - 1)) % frames
-    now = _position(position)
-    points = _rows(stored[current, :, : counts[current]], positions[current] - now)
-    previous = _rows(stored[earlier, :, : counts[earlier]], np.zeros(3, np.float32))
-    return Scans(points, previous, positions[earlier] - now)
-
-
-def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, position: Any,
-                   frame: int, memory: ScanMemory | None, cfg: ShieldConfig = DEFAULT, *,
-                   dt: float, age: float = 0.0) -> ShieldResult:
-    """:func:`shield` as the navigator runs it on env ``env`` of a perception history: the
-    current scan and the one ``frame`` scans back (:func:`history_scans`, ``dt`` s apart) for
-    the UAV at ``position`` now, with what ``memory`` holds out of sight joined to both."""
-    scans = history_scans(history, env, position, frame)
-    if memory is not None:
-        scans = scans.with_unseen(memory.unseen(position))
-    return shield(command, velocity, scans.points, scans.previous, cfg, offset=scans.offset,
-                  dt=dt, age=age)
-
-
-def _rows(columns: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    """A stored scan [3,N] plus ``shift`` [3] as the [N,3] C-contiguous rows the kernel reads:
-    written through the output's transpose, which reads the input in order (numpy's own
-    transposing copy is several times slower)."""
-    rows = np.empty((columns.shape[1], 3), np.float32)
-    np.add(columns, shift[:, None], out=rows.T)
-    return rows
+    now = _position(position).astype(np.float64)
+    unseen = NO_POINTS if memory is None else memory._unseen(position)
+    return _run(c, v, stored[current], int(counts[current]), positions[current] - now, unseen,
+                stored[earlier], int(counts[earlier]), positions[earlier] - now,
+                _scalar(dt), _scalar(age), NO_POINTS, cfg)
 
 
 def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:
@@ -421,16 +401,17 @@ def _position(value: Any) -> np.ndarray:
 
 
 def _cloud(value: Any) -> np.ndarray | None:
-    """[N,3] float32 C-contiguous (an [N, >3] cloud keeps its first three columns), or None."""
+    """A cloud [N,3] (an [N, >3] cloud keeps its first three columns) as the kernels read it:
+    coordinate-major [3,N] float32, C-contiguous; None for one that is not [N, >=3]."""
     if value is None:
-        return np.empty((0, 3), np.float32)
+        return NO_POINTS
     try:
         cloud = np.asarray(_numpy(value))
         if cloud.size == 0:
-            return np.empty((0, 3), np.float32)
+            return NO_POINTS
         if cloud.ndim != 2 or cloud.shape[1] < 3 or cloud.dtype.kind not in "fiu":
             return None
-        return np.ascontiguousarray(cloud[:, :3], np.float32)
+        return np.ascontiguousarray(cloud[:, :3].T, np.float32)
     except (TypeError, ValueError):
         return None
 
@@ -459,6 +440,7 @@ def shield(
     dt: float = 0.1,
     age: float = 0.0,
     point_velocity: Any = None,
+    unseen: Any = None,
 ) -> ShieldResult:
     """The policy's command, or the velocity nearest to it that keeps the clearance.
 
@@ -472,8 +454,9 @@ def shield(
     the motion estimate's input. Or, instead,
     point_velocity: [N,3] m/s per point of ``points`` (a tracker's, or ground truth). Neither:
     the world is static. age: s since the current scan was taken (the navigator ticks at 20 Hz
-    on a 10 Hz scan): moving points are extrapolated from then. numpy arrays or CPU/GPU torch
-    tensors, any float dtype.
+    on a 10 Hz scan): moving points are extrapolated from then. unseen: [K,3] static points
+    relative to the UAV now that are in neither scan (:meth:`ScanMemory.unseen`), avoided as if
+    in both. numpy arrays or CPU/GPU torch tensors, any float dtype.
 
     Returns ``(command, intervened, info)``: the input command unchanged (as float64) when it is
     safe, else the nearest safe velocity found (norm <= v_max), else -- nothing safe -- the
@@ -483,20 +466,17 @@ def shield(
     non-finite or not [N,3] the brake. An empty cloud has nothing to avoid: the command passes
     (a missing or stale cloud is the navigator's to hold on, as it does).
     """
-    v = _vector(velocity)
-    if v is None:
-        return _fallback("invalid_velocity", np.zeros(3))
-    c = _vector(command)
-    if c is None:
-        return _fallback("invalid_command", brake_command(v, cfg))
-    cloud = _cloud(points)
-    if cloud is None:
+    checked = _checked(command, velocity, cfg)
+    if isinstance(checked, ShieldResult):
+        return checked
+    c, v = checked
+    cloud, hidden = _cloud(points), _cloud(unseen)
+    if cloud is None or hidden is None:
         return _fallback("malformed_points", brake_command(v, cfg))
-    none = np.empty((0, 3), np.float32)
-    prev, shift, interval, flows = none, np.zeros(3), 0.0, none
+    prev, shift, interval, flows = NO_POINTS, np.zeros(3), 0.0, NO_POINTS
     if point_velocity is not None:
         flows = _cloud(point_velocity)
-        if flows is None or flows.shape[0] != cloud.shape[0]:
+        if flows is None or flows.shape[1] != cloud.shape[1]:
             return _fallback("malformed_points", brake_command(v, cfg))
     elif previous is not None:
         # An unusable previous scan or interval costs the motion estimate, not the shield.
@@ -504,11 +484,32 @@ def shield(
         shift = _vector(offset)
         interval = _scalar(dt)
         if prev is None or shift is None or interval <= 0:
-            prev, shift, interval = none, np.zeros(3), 0.0
-    late = _scalar(age)
+            prev, shift, interval = NO_POINTS, np.zeros(3), 0.0
+    return _run(c, v, cloud, cloud.shape[1], np.zeros(3), hidden, prev, prev.shape[1], shift,
+                interval, _scalar(age), flows, cfg)
+
+
+def _checked(command: Any, velocity: Any,
+             cfg: ShieldConfig) -> tuple[np.ndarray, np.ndarray] | ShieldResult:
+    """The command and velocity as finite float64 3-vectors, or the fallback for bad ones: a
+    non-finite velocity hovers (zero), a non-finite command brakes."""
+    v = _vector(velocity)
+    if v is None:
+        return _fallback("invalid_velocity", np.zeros(3))
+    c = _vector(command)
+    if c is None:
+        return _fallback("invalid_command", brake_command(v, cfg))
+    return c, v
+
+
+def _run(c: np.ndarray, v: np.ndarray, scan: np.ndarray, count: int, shift: np.ndarray,
+         unseen: np.ndarray, prev: np.ndarray, prev_count: int, offset: np.ndarray, dt: float,
+         age: float, flows: np.ndarray, cfg: ShieldConfig) -> ShieldResult:
+    """The kernel on clouds as it reads them (``kernels._classify``) and its result."""
     out = np.empty(3)
     stats = np.empty(K.N_STATS)
-    code = K.shield_kernel(c, v, cloud, prev, shift, interval, max(late, 0.0), flows,
+    code = K.shield_kernel(c, v, scan, count, shift.astype(np.float64), unseen, prev,
+                           prev_count, offset.astype(np.float64), dt, max(age, 0.0), flows,
                            cfg.candidates(), _scales(cfg), cfg.kernel_params(), out, stats)
     violation = stats[K.S_VIOLATION] if stats[K.S_VIOLATION] > 0 else math.inf
     nearest = stats[K.S_NEAREST] if stats[K.S_NEAREST] < cfg.clearance else math.inf
@@ -533,8 +534,9 @@ def estimate_motion(
     cloud, prev, shift, interval = _cloud(points), _cloud(previous), _vector(offset), _scalar(dt)
     if cloud is None:
         raise ValueError("points must be [N,3]")
-    out = np.zeros((cloud.shape[0], 3), np.float32)
-    if prev is None or shift is None or interval <= 0 or cloud.shape[0] == 0:
+    out = np.zeros((cloud.shape[1], 3), np.float32)
+    if prev is None or shift is None or interval <= 0 or cloud.shape[1] == 0:
         return out
-    K.motion_kernel(cloud, prev, shift, interval, cfg.kernel_params(), out)
+    K.motion_kernel(cloud, cloud.shape[1], prev, prev.shape[1], shift, interval,
+                    cfg.kernel_params(), out)
     return out
