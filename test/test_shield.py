@@ -468,6 +468,36 @@ def test_the_memory_holds_only_what_is_out_of_sight_and_recent():
     assert len(memory.unseen((0.5, 0.0, 1.0))) == 0
 
 
+def test_the_memory_holds_from_afar_what_the_shield_reads_within_its_static_reach():
+    """A box top 0.3 m below the vehicle is seen 3.5 m off (-5 deg) and lost at 2.4 m: the
+    memory holds it from there (memory_radius 4 m) but hands the shield only what is within
+    the static reach (1.6 m at v_max 3 m/s: nothing farther can matter to the static rule),
+    more of it at a higher speed."""
+    cfg = DEFAULT
+    memory = ScanMemory(cfg)
+    top = np.array([[3.5, 0.0, -0.3]], np.float32)
+    memory.remember(top, (0.0, 0.0, 1.0), 0.0)
+    memory.remember(np.empty((0, 3), np.float32), (0.0, 0.0, 1.0), 0.1)
+    assert len(memory.keys) == 1
+    assert len(memory.unseen((0.0, 0.0, 1.0))) == 0  # 3.5 m away
+    assert len(memory.unseen((1.5, 0.0, 1.0))) == 0  # 2.0 m: beyond the reach at v_max
+    assert len(memory.unseen((1.5, 0.0, 1.0), speed=4.0)) == 1  # the reach at 4 m/s: 2.4 m
+    np.testing.assert_allclose(memory.unseen((2.2, 0.0, 1.0)), [[1.3, 0.0, -0.3]], atol=0.1)
+
+
+def test_the_memory_sorts_its_voxel_keys_as_a_stable_sort_does():
+    from dnav_ros.navigator import kernels
+
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 7, 5000):
+        keys = rng.integers(0, 1 << (3 * kernels.KEY_BITS), n)
+        keys[n // 2:] = keys[: n - n // 2]  # duplicates: their input order is kept
+        np.testing.assert_array_equal(kernels._radix_order(keys),
+                                      np.argsort(keys, kind="stable"))
+    with pytest.raises(ValueError, match="memory_voxel"):
+        ShieldConfig(memory_radius=60.0)  # keys would repeat within the memory's span
+
+
 def test_the_memory_holds_a_surface_once_however_often_it_was_seen():
     """Thinned across scans: twenty scans of one box top (resampled by other rays each time) are
     held as one point per voxel, the newest scan's where it saw the voxel again, and every
@@ -478,7 +508,7 @@ def test_the_memory_holds_a_surface_once_however_often_it_was_seen():
     rng = np.random.default_rng(0)
     tops, up = [], np.array([0.0, 0.0, 1.0], np.float32)
     for k in range(20):
-        top = np.column_stack((rng.uniform(0.5, 1.5, 400), rng.uniform(-0.5, 0.5, 400),
+        top = np.column_stack((rng.uniform(0.3, 1.1, 400), rng.uniform(-0.4, 0.4, 400),
                                np.full(400, -0.6))).astype(np.float32)
         tops.append(top)
         memory.remember(top, (0.0, 0.0, 1.0), 0.05 * k)

@@ -704,9 +704,35 @@ def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_coun
     return ADJUSTED
 
 
-# Bits per axis of a memory voxel's key (three in one int64): 2^21 voxels of 0.1 m span 210 km,
-# so the keys of voxels near one vehicle never collide.
-KEY_BITS = 21
+# Bits per axis of a memory voxel's key (world voxel indices modulo 2^KEY_BITS, three in one
+# key): 1,024 voxels of 0.1 m span 102 m, far more than the memory spans (ShieldConfig checks
+# it), so its voxels' keys never collide, and a key is sorted in one counting pass per axis
+# (:func:`_radix_order`).
+KEY_BITS = 10
+
+
+@nb.njit(**JIT)
+def _radix_order(keys):
+    """The order that sorts ``keys`` (non-negative, below 2^(3 KEY_BITS)): an LSD radix sort
+    in three stable counting passes, one per axis, linear in the keys (a comparison sort of a
+    scan's ~7,000 keys took most of the memory's intake). Equal keys keep their input order."""
+    n, size = keys.shape[0], 1 << KEY_BITS
+    mask = size - 1
+    order = np.arange(n)
+    spare = np.empty(n, np.int64)
+    count = np.empty(size + 1, np.int64)
+    for shift in (0, KEY_BITS, 2 * KEY_BITS):
+        count[:] = 0
+        for i in range(n):
+            count[((keys[order[i]] >> shift) & mask) + 1] += 1
+        for d in range(size):
+            count[d + 1] += count[d]
+        for i in range(n):
+            d = (keys[order[i]] >> shift) & mask
+            spare[count[d]] = order[i]
+            count[d] += 1
+        order, spare = spare, order
+    return order
 
 
 @nb.njit(**JIT)
@@ -736,7 +762,7 @@ def memory_remember(scan, count, position, radius, voxel, keys, held, stamps, st
                       | ((np.int64(math.floor(wy * inv)) & mask) << KEY_BITS)
                       | (np.int64(math.floor(wz * inv)) & mask))
             m += 1
-    order = np.argsort(new)
+    order = _radix_order(new)
     total = m + keys.shape[0]
     out_keys = np.empty(total, np.int64)
     out_points = np.empty((total, 3), np.float32)
@@ -766,7 +792,7 @@ def memory_remember(scan, count, position, radius, voxel, keys, held, stamps, st
             i += 1
         out_keys[t] = k
         t += 1
-    return out_keys[:t].copy(), out_points[:t].copy(), out_stamps[:t].copy()
+    return out_keys[:t], out_points[:t], out_stamps[:t]
 
 
 @nb.njit(**JIT)

@@ -107,7 +107,11 @@ class ShieldConfig:
     # m/s, the fastest surface tracked: the nearest previous point is searched within this
     # speed times the scans' interval, at most 2 cells (a faster object is held where it is).
     max_object_speed: float = 5.0
-    min_mover_speed: float = 0.8  # m/s, slower cells are static (below the resampling noise)
+    # m/s, slower cells are static. Under match_radius / dt (0.6 m/s against the scan two back)
+    # a mover is found by the points at its leading edges only, whose displacements agree all
+    # the same: 0.45 takes in simple and medium_dynamic's 0.5-1 m/s movers, which otherwise
+    # push into a stopped vehicle (chosen on validation seeds; 0.8 before).
+    min_mover_speed: float = 0.45
     # |mean displacement| / mean |displacement| of a cell's arrived points: resampling noise
     # points every way along the surface and averages out; a moving surface agrees.
     coherence: float = 0.8
@@ -143,7 +147,9 @@ class ShieldConfig:
     # ``fov_min_deg`` + ``memory_band_deg`` (levelled elevation from the UAV) are kept as
     # static points; in sight, the current scan speaks for itself.
     memory_s: float = 1.0
-    memory_radius: float = 2.5  # m, about the static reach at v_max plus a tick's travel
+    # m, the shield's whole radius: a top 0.25 m below leaves the lowest beam at 2 m, so it
+    # must be remembered from where it was still seen (at 2.5 m the window was a scan or two).
+    memory_radius: float = 4.0
     fov_min_deg: float = -7.0  # the LiDAR's lowest beam (levelled: the vehicle flies level)
     memory_band_deg: float = 10.0  # above it too: the vehicle tilts as it accelerates
     # m, the memory holds one point per cube of this edge (the newest): well under the
@@ -179,6 +185,10 @@ class ShieldConfig:
             "max_points": self.max_points >= 1, "previous_frame": self.previous_frame >= 1,
             "untrusted_fraction": 0 <= self.untrusted_fraction <= 1,
             "cell": self.cell >= self.clearance,
+            # The memory's voxels (its radius either side of memory_s of travel) within the
+            # span over which their keys are unique (kernels.KEY_BITS).
+            "memory_voxel": 2 * (self.memory_radius + self.max_speed * self.memory_s)
+            < (1 << K.KEY_BITS) * self.memory_voxel,
         }
         bad += [name for name, ok in checks.items() if not ok]
         bad += [name for name in ("memory_s", "memory_radius", "memory_band_deg")
@@ -327,18 +337,22 @@ class ScanMemory:
             self.points, self.stamps, float(stamp), cfg.memory_s)
         self.newest = float(stamp)
 
-    def unseen(self, position: Any) -> np.ndarray:
-        """The remembered points [M,3] relative to the UAV at ``position`` that lie within the
-        memory radius and below the sensor's lowest beam plus the band, of voxels the newest
-        scan (the current one) did not see: :func:`shield`'s ``unseen``."""
-        return self._unseen(position).T
+    def unseen(self, position: Any, speed: float = 0.0) -> np.ndarray:
+        """The remembered points [M,3] relative to the UAV at ``position`` that lie below the
+        sensor's lowest beam plus the band, of voxels the newest scan (the current one) did not
+        see: :func:`shield`'s ``unseen``. Only those within the static reach at ``speed`` (m/s,
+        at least v_max's): the memory's points are static, and farther away the shield's
+        static rule never looks (the memory holds points from farther, ``memory_radius``, so
+        as to have them when they come within reach)."""
+        return self._unseen(position, speed).T
 
-    def _unseen(self, position: Any) -> np.ndarray:
+    def _unseen(self, position: Any, speed: float) -> np.ndarray:
         """:meth:`unseen` coordinate-major [3,M], as the kernel reads it."""
         cfg = self.cfg
         slope = math.tan(math.radians(cfg.fov_min_deg + cfg.memory_band_deg))
+        reach = min(cfg.memory_radius, K.static_reach(speed, cfg.kernel_params()))
         return K.memory_unseen(self.points, self.stamps, self.newest, _position(position),
-                               cfg.memory_radius, slope)
+                               reach, slope)
 
 
 def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, position: Any,
@@ -359,7 +373,7 @@ def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, 
     head, frames = int(history.head[env]), history.cfg.history
     current, earlier = head, (head - min(frame, frames - 1)) % frames
     now = _position(position).astype(np.float64)
-    unseen = NO_POINTS if memory is None else memory._unseen(position)
+    unseen = NO_POINTS if memory is None else memory._unseen(position, float(np.linalg.norm(v)))
     return _run(c, v, stored[current], int(counts[current]), positions[current] - now, unseen,
                 stored[earlier], int(counts[earlier]), positions[earlier] - now,
                 _scalar(dt), _scalar(age), NO_POINTS, cfg)
