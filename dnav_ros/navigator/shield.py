@@ -108,9 +108,12 @@ class ShieldConfig:
     # speed times the scans' interval, at most 2 cells (a faster object is held where it is).
     max_object_speed: float = 5.0
     # m/s, slower cells are static. Under match_radius / dt (0.6 m/s against the scan two back)
-    # a mover is found by the points at its leading edges only, whose displacements agree all
-    # the same: 0.45 takes in simple and medium_dynamic's 0.5-1 m/s movers, which otherwise
-    # push into a stopped vehicle (chosen on validation seeds; 0.8 before).
+    # a mover still shows where its surface is sampled sparser than match_radius (farther
+    # away, at grazing angles): each such point is displaced by at least match_radius, so an
+    # agreeing cell's mean is at least coherence x match_radius / dt = 0.48 m/s, which 0.8
+    # threw away. 0.45 keeps simple and medium_dynamic's 0.5-1 m/s movers, which otherwise
+    # push into a stopped vehicle (chosen on validation seeds; resampled static surfaces
+    # point every way and still fail the agreement test).
     min_mover_speed: float = 0.45
     # |mean displacement| / mean |displacement| of a cell's arrived points: resampling noise
     # points every way along the surface and averages out; a moving surface agrees.
