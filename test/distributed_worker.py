@@ -74,7 +74,8 @@ def ppo(out: Path) -> None:
         SequentialTrainer(env=env, agents=agent, cfg=trainer_cfg).train()  # one update
     finally:
         env.close()
-    torch.save({"before": before, "after": agent.policy.network.state_dict()},
+    torch.save({"before": before, "after": agent.policy.network.state_dict(),
+                "value_scaler": agent._value_preprocessor.state_dict()},
                out / f"ppo_rank{ranks.rank}.pt")
     distributed.close()
 

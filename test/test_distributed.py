@@ -73,8 +73,29 @@ def test_two_ppo_ranks_hold_the_same_weights_after_an_update(tmp_path):
         assert torch.equal(value, ranks[1]["after"][name]), name
         changed += not torch.equal(value, ranks[0]["before"][name])
     assert changed > 0  # it trained
+    # The value standardiser learned from both ranks' returns, alike on both.
+    scalers = [r["value_scaler"] for r in ranks]
+    assert scalers[0]["current_count"] > 1.0
+    for name, value in scalers[0].items():
+        assert torch.equal(value, scalers[1][name]), name
     # Rank 0 alone writes: one TensorBoard file, one progress log.
     assert len(list((tmp_path / "run").glob("events.out.tfevents.*"))) == 1
+
+
+def test_the_ranks_pooled_moments_are_the_moments_of_the_union_of_their_batches():
+    """What RankScaler all-reduces: each rank's (count, mean, unbiased variance) as sums; their
+    total gives the union's statistics, and one rank's its own."""
+    gen = torch.Generator().manual_seed(4)
+    parts = [torch.randn(n, 2, generator=gen) * 3 + 1 for n in (5, 11)]
+    sums = sum(distributed.moment_sums(p.mean(0), p.var(0), p.shape[0]) for p in parts)
+    mean, var, count = distributed.pooled_moments(sums)
+    union = torch.cat(parts).double()
+    assert count == 16
+    torch.testing.assert_close(mean, union.mean(0))
+    torch.testing.assert_close(var, union.var(0))
+    alone = distributed.pooled_moments(distributed.moment_sums(parts[0].mean(0),
+                                                               parts[0].var(0), 5))
+    torch.testing.assert_close(alone[1], parts[0].double().var(0))
 
 
 def test_a_two_rank_checkpoint_resumes_on_two_ranks_and_on_one(tmp_path):

@@ -41,6 +41,8 @@ def _import_skrl_undistributed() -> None:
 
 _import_skrl_undistributed()
 
+from skrl.resources.preprocessors.torch import RunningStandardScaler  # noqa: E402  (after it)
+
 
 @dataclass(frozen=True)
 class Ranks:
@@ -124,6 +126,42 @@ def global_sum(value: torch.Tensor) -> torch.Tensor:
     total = value.detach().clone()
     dist.all_reduce(total)
     return total
+
+
+def moment_sums(mean: torch.Tensor, var: torch.Tensor, count: int) -> torch.Tensor:
+    """A batch's statistics as sums that add over ranks: [n, n mean, sum of squares] (``var``
+    unbiased, as ``torch.var`` gives it; float64)."""
+    n = torch.tensor([float(count)], dtype=torch.float64, device=mean.device)
+    mean, var = mean.double().reshape(-1), var.double().reshape(-1)
+    return torch.cat((n, n * mean, (n - 1.0) * var + n * mean * mean))
+
+
+def pooled_moments(sums: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """The (mean, unbiased variance, count) of the union of the batches whose
+    :func:`moment_sums` add up to ``sums``."""
+    k = (sums.shape[0] - 1) // 2
+    n = sums[0]
+    mean = sums[1: 1 + k] / n
+    var = (sums[1 + k:] - n * mean * mean) / (n - 1.0).clamp(min=1.0)
+    return mean, var, round(float(n))
+
+
+class RankScaler(RunningStandardScaler):
+    """skrl's running standardiser (PPO's value and privileged-state preprocessors) updated
+    with the statistics of every rank's batch: ranks that start alike stay alike, as their
+    weights do. skrl updates each rank's from its own samples only, so the ranks' value targets
+    would drift apart while the averaged gradients kept their weights equal. One process:
+    skrl's own update, unchanged."""
+
+    def _parallel_variance(self, input_mean: torch.Tensor, input_var: torch.Tensor,
+                           input_count: int) -> None:
+        if current().distributed:
+            shape = input_mean.shape
+            mean, var, input_count = pooled_moments(
+                global_sum(moment_sums(input_mean, input_var, input_count)))
+            input_mean = mean.reshape(shape).to(input_mean.dtype)
+            input_var = var.reshape(shape).to(input_var.dtype)
+        super()._parallel_variance(input_mean, input_var, input_count)
 
 
 def _flag_tensor(flag: bool) -> torch.Tensor:

@@ -25,7 +25,6 @@ import torch
 from skrl.agents.torch import ExperimentCfg
 from skrl.agents.torch.ppo import PPO, PPO_CFG
 from skrl.memories.torch import RandomMemory
-from skrl.resources.preprocessors.torch import RunningStandardScaler
 from skrl.resources.schedulers.torch import KLAdaptiveLR
 from skrl.trainers.torch import SequentialTrainer, SequentialTrainerCfg
 from torch import Tensor, nn
@@ -336,7 +335,7 @@ def build(
     if tcfg.privileged_critic:
         value = PrivilegedValue(env.observation_space, env.action_space, env.state_space,
                                 env.device)
-        states = {"state_preprocessor": RunningStandardScaler,
+        states = {"state_preprocessor": distributed.RankScaler,
                   "state_preprocessor_kwargs": {"size": env.state_space, "device": env.device}}
     cfg = PPO_CFG(
         rollouts=tcfg.rollouts,
@@ -347,7 +346,7 @@ def build(
         learning_rate=tcfg.learning_rate,
         learning_rate_scheduler=KLAdaptiveLR,
         learning_rate_scheduler_kwargs={"kl_threshold": tcfg.kl_target},
-        value_preprocessor=RunningStandardScaler,
+        value_preprocessor=distributed.RankScaler,
         value_preprocessor_kwargs={"size": 1, "device": env.device},
         **states,
         grad_norm_clip=tcfg.grad_norm_clip,
