@@ -17,3 +17,8 @@ collision_radius: 0.3
 margin: 0.1
 # s moving points are extrapolated at their estimated velocity and avoided.
 mover_horizon: 1.0
+# The geofence: a box in the odometry frame (m) the vehicle keeps the clearance inside of,
+# braking for its faces as for a wall it sees. FAST-LIO's frame starts where the vehicle
+# started, so a ceiling 3 m above the take-off point is geofence_max: [.inf, .inf, 3.0].
+geofence_min: [-.inf, -.inf, -.inf]
+geofence_max: [.inf, .inf, .inf]

@@ -267,6 +267,33 @@ def test_no_safe_command_brakes():
     assert out[0] < velocity[0] - DEFAULT.max_accel * DEFAULT.tau + 1e-9
 
 
+def test_a_mover_too_fast_for_the_growing_clearance_is_still_dodged():
+    # A 1 m box at 4 m/s, 2.2 m ahead of a hovering vehicle: no command keeps the clearance and
+    # its growth from it over the mover horizon, and hovering (or braking) there is being hit.
+    # The shield then keeps the clearance without the growth: it dodges, and is not hit.
+    speed = np.array([-4.0, 0.0, 0.0])
+    world = World([([2.2, -0.5, -0.5], [2.8, 0.5, 0.5], speed)], density=800)
+    rng = np.random.default_rng(4)
+
+    def hover_through(shielded: bool) -> tuple[float, set[str]]:
+        p, v, t, nearest, reasons = np.zeros(3), np.zeros(3), 0.0, math.inf, set()
+        for _ in range(round(1.5 / TICK)):
+            out = np.zeros(3)
+            if shielded:
+                points = world.scan(t, p, rng)
+                result = shield(out, v, points, point_velocity=np.tile(speed, (len(points), 1)))
+                out = result.command
+                reasons.add(result.info.reason)
+            v, p = fly(v, out, p)
+            t += TICK
+            nearest = min(nearest, world.distance(p, t))
+        return nearest, reasons
+
+    assert hover_through(False)[0] == 0.0
+    nearest, reasons = hover_through(True)
+    assert "tight" in reasons and nearest > DEFAULT.collision_radius
+
+
 def test_given_point_velocities_are_avoided_like_estimated_ones():
     rng = np.random.default_rng(3)
     points = box_surface([2.7, -0.3, -0.3], [3.3, 0.3, 0.3], 800, rng, np.zeros(3))
@@ -412,15 +439,61 @@ def test_the_navigators_path_reads_the_history_as_the_shield_reads_hand_built_cl
     command, velocity = np.array([3.0, 0.0, 0.0]), np.array([1.5, 0.0, 0.0])
     unseen = memory.unseen(now)
     assert len(unseen) > 0  # earlier scans' points below the beam band: joined to both
-    for frame, back in ((2, 0), (9, 0), (1, 1)):
-        fast = shield_history(command, velocity, history, 0, now, frame, memory, dt=0.1,
+    # A ceiling 0.35 m above the UAV too (nearer than the clearance: the shield must take it
+    # down), which the navigator's path places by the UAV's position.
+    fenced = dataclasses.replace(DEFAULT, geofence_max=(math.inf, math.inf, 1.35))
+    commands = []
+    for (frame, back), cfg in zip(((2, 0), (9, 0), (1, 1), (2, 0)), (DEFAULT,) * 3 + (fenced,),
+                                  strict=True):
+        fast = shield_history(command, velocity, history, 0, now, frame, memory, cfg, dt=0.1,
                               age=0.05)
         (eye, scan), (there, previous) = taken[2], taken[back]
-        slow = shield(command, velocity, scan + (eye - now), previous, offset=there - now,
-                      dt=0.1, age=0.05, unseen=unseen)
+        slow = shield(command, velocity, scan + (eye - now), previous, cfg, offset=there - now,
+                      dt=0.1, age=0.05, unseen=unseen, position=now)
         assert fast.intervened and fast.info.moving > 0, fast
         np.testing.assert_allclose(fast.command, slow.command, atol=1e-5)
         assert fast.info == slow.info
+        commands.append(fast.command)
+    assert not np.allclose(commands[3], commands[0])  # the fence changed the answer
+
+
+def test_the_geofence_is_braked_for_like_a_wall_and_led_back_into_from_outside():
+    cfg = dataclasses.replace(DEFAULT, geofence_min=(-math.inf, -math.inf, 0.0),
+                              geofence_max=(5.0, math.inf, 3.0))
+
+    def fenced(command, p0, v0, duration):
+        p, v, highest, farthest, changed = np.array(p0, float), np.array(v0, float), 0.0, 0.0, 0
+        for _ in range(round(duration / TICK)):
+            out, intervened, info = shield(command, v, None, cfg=cfg, position=p)
+            assert info.reason in ("clear", "adjusted"), info
+            changed += intervened
+            v, p = fly(v, out, p, cfg)
+            highest, farthest = max(highest, p[2]), max(farthest, p[0])
+        return p, v, highest, farthest, changed
+
+    # Climbing at the ceiling and flying at the far face, nothing sensed: it levels off under the
+    # one and stops before the other, each the clearance away, as braking allows.
+    p, v, highest, farthest, changed = fenced([2.5, 0.0, 1.5], [0, 0, 1.0], [2.5, 0, 0], 4.0)
+    assert changed > 0 and highest <= 3.0 - cfg.clearance + 1e-6
+    assert 5.0 - cfg.clearance - 0.2 < farthest <= 5.0 - cfg.clearance + 1e-6
+    assert np.linalg.norm(v) < 0.2
+    # Outside (above the ceiling), a level command is taken back in, and on to the clearance:
+    # as from a point inside it, every step at least ESCAPE (1 cm) farther in.
+    p, *_ = fenced([1.0, 0.0, 0.0], [0, 0, 3.3], [0, 0, 0], 2.0)
+    assert p[2] < 3.0
+    p, *_ = fenced([1.0, 0.0, 0.0], [0, 0, 3.3], [0, 0, 0], 5.0)
+    assert p[2] <= 3.0 - cfg.clearance + 0.02
+    # Open in the command's direction: unchanged, like free space.
+    out, intervened, _ = shield([-2.0, 1.0, 0.0], [0, 0, 0], None, cfg=cfg, position=[0, 0, 1])
+    assert not intervened and np.array_equal(out, [-2.0, 1.0, 0.0])
+    # A fence cannot be placed without a position: brake.
+    for position in (None, [np.nan, 0.0, 1.0]):
+        result = shield([1.0, 0.0, 0.0], [2.0, 0, 0], None, cfg=cfg, position=position)
+        assert result.info.reason == "invalid_position"
+        np.testing.assert_allclose(result.command, brake_command([2.0, 0, 0], cfg))
+    for lo, hi in (((0, 0, 0), (5, 5, 0.7)), ((0, 0, math.nan), (5, 5, 3))):
+        with pytest.raises(ValueError, match="geofence"):
+            ShieldConfig(geofence_min=lo, geofence_max=hi)
 
 
 def test_the_shield_settings_file_is_the_defaults_and_the_speed_is_the_models(tmp_path):

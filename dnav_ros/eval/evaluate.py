@@ -60,11 +60,14 @@ def scenario_for_eval(name: str, odom_noise: float | None = None,
 def vehicle_shield(sim: SimConfig, max_speed: float) -> ShieldConfig:
     """The shield configured for the scenario's vehicle as a builder would set it for theirs:
     its slowest lag, its lowest acceleration limit, and the longest command delay on top of the
-    default hold (a tick until the shield acts again and one of latency)."""
+    default hold (a tick until the shield acts again and one of latency); its site's flight
+    volume (leaving it ends an episode) as the geofence."""
     v = sim.vehicle
     return dataclasses.replace(ShieldConfig(), tau=v.tau_max, max_accel=v.max_accel[0],
                                max_speed=max_speed, period=sim.dt,
-                               hold=ShieldConfig.hold + v.command_delay[1] * sim.dt)
+                               hold=ShieldConfig.hold + v.command_delay[1] * sim.dt,
+                               geofence_min=(0.0, 0.0, 0.0),
+                               geofence_max=tuple(map(float, sim.world.size)))
 
 
 class Shielded:

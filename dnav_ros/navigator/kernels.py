@@ -21,9 +21,11 @@ One call per tick, serial (the onboard tick runs on one thread), in four passes:
    each rolled out through the vehicle's lag and acceleration limit (:func:`_violation`): held
    for HOLD and then braked until stopped, against every point where it is now (moving ones
    too: the static rule does not depend on the motion estimate); held for MOVER_HORIZON against
-   the moving points extrapolated. The first safe ones are refined by bisection toward the
-   command, the nearest result wins; if none is safe, the brake, unless another command's
-   first violation comes later.
+   the moving points extrapolated, and inside the geofence. The first safe ones are refined by
+   bisection toward the command, the nearest result wins. If none is safe and something moves,
+   the same with the moving points' clearance without its growth (TIGHT); if still none, the
+   candidate whose static rollout fails latest, of those the least deep into what moves
+   (:func:`_mover_depth`), ties to the brake.
 
 Parameters come as one float64 vector laid out by the index constants below
 (:meth:`~dnav_ros.navigator.shield.ShieldConfig.kernel_params`). Clouds come coordinate-major
@@ -50,7 +52,7 @@ from dnav_ros.jit import INLINE, JIT
 ESCAPE = 0.01  # m, see shield_kernel: inside the clearance, each step must gain this much
 
 # Return codes of shield_kernel.
-CLEAR, ADJUSTED, NO_SAFE, UNTRUSTED_CLOUD = 0, 1, 2, 3
+CLEAR, ADJUSTED, NO_SAFE, UNTRUSTED_CLOUD, TIGHT = 0, 1, 2, 3, 4
 
 # Layout of the statistics vector shield_kernel fills.
 (S_POINTS, S_INVALID, S_MOVING, S_MOVING_CELLS, S_MOVERS, S_EVALUATED, S_VIOLATION,
@@ -435,10 +437,12 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
     """First rollout step (1, 2, ...) at which command c is unsafe, 0 when it is safe.
 
     Held for HOLD, then braked until stopped: never within ``clearance`` of a point of
-    ``statics`` (points, start, box). Held for MOVER_HORIZON: never within CLEARANCE + GROWTH t
-    (at most ``limit``) of a point of ``movers`` (positions, velocities, group starts, group
-    boxes) extrapolated to t, counted from when the scan was taken, ``age`` seconds ago."""
-    pts, start, box = statics
+    ``statics`` (points, start, box, fence) and never nearer the geofence's faces than its
+    clearance (``fence``, see :func:`_fence_distance`). Held for MOVER_HORIZON: never within
+    CLEARANCE + GROWTH t (at most ``limit``) of a point of ``movers`` (positions, velocities,
+    group starts, group boxes) extrapolated to t, counted from when the scan was taken, ``age``
+    seconds ago."""
+    pts, start, box, fence = statics
     mpos, mvel, gstart, gbox = movers
     tau, accel, vmax, period = prm[TAU], prm[ACCEL], prm[VMAX], prm[PERIOD]
     dt, radius = prm[STEP], prm[RADIUS]
@@ -446,7 +450,8 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
     hold = int(prm[HOLD] / dt + 0.5)
     steps = int(prm[HORIZON] / dt + 0.5)
     hit = 0
-    if pts.shape[1] > 0:
+    fenced = fence[6] < np.inf
+    if pts.shape[1] > 0 or fenced:
         vx, vy, vz = v0[0], v0[1], v0[2]
         x = y = z = 0.0
         for s in range(1, steps + 1):
@@ -456,6 +461,9 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
                 cx, cy, cz = _brake(vx, vy, vz, tau, accel, period)
             vx, vy, vz = _fly(vx, vy, vz, cx, cy, cz, tau, accel, vmax, dt)
             x, y, z = x + vx * dt, y + vy * dt, z + vz * dt
+            if fenced and _fence_distance(x, y, z, fence) < fence[6]:
+                hit = s
+                break
             if _distance(x, y, z, clearance, pts, start, box, radius, inv, g, True) < clearance:
                 hit = s
                 break
@@ -488,6 +496,46 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
                 if dx * dx + dy * dy + dz * dz < r2:
                     return s
     return hit
+
+
+@nb.njit(**JIT)
+def _mover_depth(v0, c, prm, movers, limit, age):
+    """How deep command c, held for MOVER_HORIZON (as :func:`_violation` flies it), comes into
+    the clearance of the moving points: the largest shortfall of its distance to one below
+    what it must keep (0: none). Groups whose swept box is out of reach are not read."""
+    mpos, mvel, gstart, gbox = movers
+    tau, accel, vmax, dt = prm[TAU], prm[ACCEL], prm[VMAX], prm[STEP]
+    worst = 0.0
+    vx, vy, vz = v0[0], v0[1], v0[2]
+    x = y = z = 0.0
+    for s in range(1, int(prm[MOVER_HORIZON] / dt + 0.5) + 1):
+        vx, vy, vz = _fly(vx, vy, vz, c[0], c[1], c[2], tau, accel, vmax, dt)
+        x, y, z = x + vx * dt, y + vy * dt, z + vz * dt
+        t = s * dt + age
+        r = min(prm[CLEARANCE] + prm[GROWTH] * t, limit)
+        near = r * r  # only what is nearer than r counts
+        for k in range(gbox.shape[0]):
+            dx = max(gbox[k, 0] + t * gbox[k, 6] - x, x - gbox[k, 3] - t * gbox[k, 9], 0.0)
+            dy = max(gbox[k, 1] + t * gbox[k, 7] - y, y - gbox[k, 4] - t * gbox[k, 10], 0.0)
+            dz = max(gbox[k, 2] + t * gbox[k, 8] - z, z - gbox[k, 5] - t * gbox[k, 11], 0.0)
+            if dx * dx + dy * dy + dz * dz >= near:
+                continue
+            for j in range(gstart[k], gstart[k + 1]):
+                dx = mpos[j, 0] + t * mvel[j, 0] - x
+                dy = mpos[j, 1] + t * mvel[j, 1] - y
+                dz = mpos[j, 2] + t * mvel[j, 2] - z
+                near = min(near, dx * dx + dy * dy + dz * dz)
+        worst = max(worst, r - math.sqrt(near))
+    return worst
+
+
+@nb.njit(**INLINE)
+def _fence_distance(x, y, z, fence):
+    """Signed distance from (x, y, z) (relative to the UAV now) to the nearest face of the
+    geofence box ``fence`` [lo x, y, z, hi x, y, z, required clearance], its corners relative to
+    the UAV now too: positive inside, negative outside; inf for a fence open on every side."""
+    return min(x - fence[0], y - fence[1], z - fence[2], fence[3] - x, fence[4] - y,
+               fence[5] - z)
 
 
 @nb.njit(**JIT)
@@ -592,13 +640,14 @@ def motion_kernel(scan, count, prev, prev_count, offset, dt, prm, out):
 
 @nb.njit(**JIT)
 def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_count, offset, dt,
-                  age, point_velocity, fixed, scales, prm, out, stats):
+                  age, point_velocity, fence, fixed, scales, prm, out, stats):
     """The shielded command into ``out`` [3] and the statistics into ``stats`` [N_STATS];
     returns CLEAR (out = command), ADJUSTED, NO_SAFE or UNTRUSTED_CLOUD (out = the brake).
 
     command, velocity [3] float64 (levelled axes, m/s); the clouds float32 as for
     :func:`_classify` (scan, count, shift, unseen, prev, prev_count, offset); dt the scans'
-    interval and age the current scan's (s); point_velocity [3,count] float32 or [3,0]; fixed
+    interval and age the current scan's (s); point_velocity [3,count] float32 or [3,0]; fence
+    [6] the geofence's low and high corners relative to the UAV now (inf: open); fixed
     [K,3] the candidates that do not depend on the command, scales [S] the factors of the
     command's slowed-down candidates."""
     tau, accel, vmax, period = prm[TAU], prm[ACCEL], prm[VMAX], prm[PERIOD]
@@ -632,8 +681,16 @@ def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_coun
     nearest = _distance(0.0, 0.0, 0.0, clearance, pts, start, box, prm[RADIUS], inv, g, False)
     stats[S_NEAREST] = nearest
     clearance = min(clearance, nearest + ESCAPE)
+    # The geofence the same way: outside it or nearer a face than the clearance, every step
+    # must take the vehicle ESCAPE farther in (a face is a surface that does not move).
+    walls = np.empty(7)
+    walls[:6] = fence
+    walls[6] = np.inf
+    inside = _fence_distance(0.0, 0.0, 0.0, walls)
+    if inside < np.inf:
+        walls[6] = min(prm[CLEARANCE], inside + ESCAPE)
     limit = _mover_distance(mpos, mvel, age)
-    statics, movers = (pts, start, box), (mpos, mvel, gstart, gbox)
+    statics, movers = (pts, start, box, walls), (mpos, mvel, gstart, gbox)
     speed = math.sqrt(command[0] ** 2 + command[1] ** 2 + command[2] ** 2)
     c = command.copy()  # the command as the vehicle flies it
     if speed > vmax:
@@ -658,27 +715,41 @@ def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_coun
         gap[i] = (cand[i, 0] - c[0]) ** 2 + (cand[i, 1] - c[1]) ** 2 + (cand[i, 2] - c[2]) ** 2
     order = np.argsort(gap, kind="mergesort")  # stable: equal gaps keep the listed order
     brake = cand.shape[0] - 1
-    best, latest, braked = -1, -1, -1
     starts = np.empty(max(int(prm[STARTS]), 1), np.int64)
-    n_safe = 0
-    for i in order:
-        hit = _violation(velocity, cand[i], prm, statics, movers, g, clearance, limit, age)
-        evaluated += 1
-        if hit == 0:
-            starts[n_safe] = i
-            n_safe += 1
-            if n_safe == starts.shape[0]:
-                break
-        else:
-            if hit > latest:
-                best, latest = i, hit
-            if i == brake:
-                braked = hit
+    n_safe, n = _search(velocity, cand, order, prm, statics, movers, g, clearance, limit, age,
+                        starts)
+    evaluated += n
+    code = ADJUSTED
+    if n_safe == 0 and gbox.shape[0] > 0:
+        # Nothing keeps the growing clearance from what moves (a fast mover close by: the
+        # clearance grows by GROWTH per second of extrapolation, the estimate's error).
+        # Braking in its path is the worst answer to something that comes at the vehicle, so
+        # before it the nearest command that keeps the clearance without the growth.
+        code = TIGHT
+        limit = min(limit, prm[CLEARANCE])
+        n_safe, n = _search(velocity, cand, order, prm, statics, movers, g, clearance, limit,
+                            age, starts)
+        evaluated += n
     if n_safe == 0:
-        # Nothing is safe: brake, unless another command's first violation comes later (an
-        # escape that buys time); ties go to the brake, not to the command's neighbours.
-        out[:] = cand[best] if latest > braked else cand[brake]
-        stats[S_EVALUATED] = evaluated
+        # Nothing is safe: the command whose rollout meets a static point or the geofence
+        # latest, and of those the one that comes least deep into what moves; ties go to the
+        # brake, not to the command's neighbours. Not the one whose first violation of all
+        # comes latest: from a mover faster than the vehicle that is running away, which it
+        # catches in full, where sidestepping comes close but is not hit.
+        still = (mpos[:0], mvel[:0], gstart[:1], gbox[:0])
+        steps = int(prm[HORIZON] / prm[STEP] + 0.5) + 1
+        best_hit, best_depth = -1, np.inf
+        for k in range(cand.shape[0]):
+            i = brake if k == 0 else order[k - 1]
+            if k > 0 and i == brake:
+                continue
+            hit = _violation(velocity, cand[i], prm, statics, still, g, clearance, limit, age)
+            hit = steps if hit == 0 else hit
+            depth = _mover_depth(velocity, cand[i], prm, movers, limit, age)
+            if hit > best_hit or (hit == best_hit and depth < best_depth):
+                best_hit, best_depth = hit, depth
+                out[:] = cand[i]
+        stats[S_EVALUATED] = evaluated + cand.shape[0]
         return NO_SAFE
     # Bisection along the segment from each of the nearest safe candidates toward the command;
     # the nearest result wins (the nearest candidate need not give the nearest point).
@@ -701,7 +772,22 @@ def shield_kernel(command, velocity, scan, count, shift, unseen, prev, prev_coun
             gap_best = d
             out[:] = r
     stats[S_EVALUATED] = evaluated
-    return ADJUSTED
+    return code
+
+
+@nb.njit(**JIT)
+def _search(velocity, cand, order, prm, statics, movers, g, clearance, limit, age, starts):
+    """The candidates in ``order`` until ``starts`` [S] holds S safe ones: the number found
+    and the rollouts run."""
+    n_safe = evaluated = 0
+    for i in order:
+        evaluated += 1
+        if _violation(velocity, cand[i], prm, statics, movers, g, clearance, limit, age) == 0:
+            starts[n_safe] = i
+            n_safe += 1
+            if n_safe == starts.shape[0]:
+                break
+    return n_safe, evaluated
 
 
 # Bits per axis of a memory voxel's key (world voxel indices modulo 2^KEY_BITS, three in one

@@ -2,10 +2,11 @@
 
 The policy's velocity command passes unchanged when the vehicle, flying it, can still stop short
 of every sensed surface and does not run into what moves; otherwise the shield returns the
-velocity nearest to it that is safe, or, if none is, the brake (or a command whose first
-violation comes later). It reads only what the navigator already holds -- the levelled current
-scan and an earlier one (:class:`~dnav_ros.perception.history.ScanHistory`) and the odometry's
-velocity -- and nothing the network learned: no map, no tracker, no other sensor.
+velocity nearest to it that is safe; if none is safe from a fast mover, the nearest that keeps
+the clearance without its growth; if none is at all, the brake or the least bad escape. It
+reads only what the navigator already holds -- the levelled current scan and an earlier one
+(:class:`~dnav_ros.perception.history.ScanHistory`) and the odometry's velocity -- and nothing
+the network learned: no map, no tracker, no other sensor.
 
 Safe means, for a candidate command rolled out through the vehicle's model (the simulator's
 first-order lag with its acceleration limit, semi-implicit Euler, as
@@ -53,7 +54,7 @@ if TYPE_CHECKING:
 
 # What ShieldInfo.reason says, by the kernel's return code.
 REASONS = {K.CLEAR: "clear", K.ADJUSTED: "adjusted", K.NO_SAFE: "no_safe_command",
-           K.UNTRUSTED_CLOUD: "untrusted_cloud"}
+           K.UNTRUSTED_CLOUD: "untrusted_cloud", K.TIGHT: "tight"}
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,13 @@ class ShieldConfig:
     # A cloud with more than this fraction of non-finite points is not trusted: brake.
     untrusted_fraction: float = 0.5
 
+    # --- The geofence: a box in the odometry frame (m; FAST-LIO's starts where the vehicle
+    # started) the vehicle keeps ``clearance`` inside of, as it does from a point: a ceiling
+    # above the take-off point, the net of an indoor site. Open (inf) by default. Its faces
+    # are braked for, not sensed, so a fence also holds where the LiDAR sees nothing.
+    geofence_min: tuple[float, float, float] = (-math.inf, -math.inf, -math.inf)
+    geofence_max: tuple[float, float, float] = (math.inf, math.inf, math.inf)
+
     def __post_init__(self) -> None:
         positive = ("tau", "max_accel", "max_speed", "period", "hold", "step", "horizon",
                     "collision_radius", "radius", "cell", "match_radius", "max_object_speed",
@@ -193,6 +201,10 @@ class ShieldConfig:
             "memory_voxel": 2 * (self.memory_radius + self.max_speed * self.memory_s)
             < (1 << K.KEY_BITS) * self.memory_voxel,
         }
+        lo, hi = self.geofence_min, self.geofence_max
+        # Each side at least twice the clearance across, so there is room to fly inside.
+        checks["geofence"] = len(lo) == len(hi) == 3 and all(
+            h - low > 2 * self.clearance for low, h in zip(lo, hi, strict=True))
         bad += [name for name, ok in checks.items() if not ok]
         bad += [name for name in ("memory_s", "memory_radius", "memory_band_deg")
                 if not getattr(self, name) >= 0]
@@ -205,6 +217,17 @@ class ShieldConfig:
     def clearance(self) -> float:
         """m, the distance kept from every point: collision radius + margin."""
         return self.collision_radius + self.margin
+
+    @property
+    def fenced(self) -> bool:
+        """Whether the geofence closes the volume on any side."""
+        return any(math.isfinite(x) for x in (*self.geofence_min, *self.geofence_max))
+
+    def fence(self, position: np.ndarray) -> np.ndarray:
+        """The geofence's corners relative to the UAV at ``position`` [3] (odometry frame),
+        low then high [6], as the kernel reads them."""
+        return np.concatenate([np.asarray(self.geofence_min) - position,
+                               np.asarray(self.geofence_max) - position])
 
     def kernel_params(self) -> np.ndarray:
         """The parameter vector of :mod:`dnav_ros.navigator.kernels` (cached per config)."""
@@ -257,13 +280,14 @@ def _candidates(cfg: ShieldConfig) -> np.ndarray:
 
 DEFAULT = ShieldConfig()
 NO_POINTS = np.empty((3, 0), np.float32)  # a cloud of none, as the kernels read clouds
+OPEN = np.array([-math.inf] * 3 + [math.inf] * 3)  # a geofence open on every side
 
 
 class ShieldInfo(NamedTuple):
     """What the shield saw and did in one call."""
 
-    reason: str  # clear | adjusted | no_safe_command | untrusted_cloud | invalid_command |
-    # invalid_velocity | malformed_points
+    reason: str  # clear | adjusted | tight | no_safe_command | untrusted_cloud |
+    # invalid_command | invalid_velocity | invalid_position | malformed_points
     points: int  # points used: finite, within ``radius``, thinned beyond the static reach
     invalid: int  # non-finite input points (dropped)
     moving: int  # of ``points``, taken as moving
@@ -371,6 +395,9 @@ def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, 
     if isinstance(checked, ShieldResult):
         return checked
     c, v = checked
+    fence = _fence(position, cfg)
+    if fence is None:
+        return _fallback("invalid_position", brake_command(v, cfg))
     stored, counts = _numpy(history.points[env]), _numpy(history.counts[env])
     positions = _numpy(history.positions[env])
     head, frames = int(history.head[env]), history.cfg.history
@@ -379,7 +406,7 @@ def shield_history(command: Any, velocity: Any, history: ScanHistory, env: int, 
     unseen = NO_POINTS if memory is None else memory._unseen(position, float(np.linalg.norm(v)))
     return _run(c, v, stored[current], int(counts[current]), positions[current] - now, unseen,
                 stored[earlier], int(counts[earlier]), positions[earlier] - now,
-                _scalar(dt), _scalar(age), NO_POINTS, cfg)
+                _scalar(dt), _scalar(age), NO_POINTS, fence, cfg)
 
 
 def brake_command(velocity: Any, cfg: ShieldConfig = DEFAULT) -> np.ndarray:
@@ -458,6 +485,7 @@ def shield(
     age: float = 0.0,
     point_velocity: Any = None,
     unseen: Any = None,
+    position: Any = None,
 ) -> ShieldResult:
     """The policy's command, or the velocity nearest to it that keeps the clearance.
 
@@ -473,20 +501,27 @@ def shield(
     the world is static. age: s since the current scan was taken (the navigator ticks at 20 Hz
     on a 10 Hz scan): moving points are extrapolated from then. unseen: [K,3] static points
     relative to the UAV now that are in neither scan (:meth:`ScanMemory.unseen`), avoided as if
-    in both. numpy arrays or CPU/GPU torch tensors, any float dtype.
+    in both. position: [3] m, the UAV in the odometry frame, which only a config with a geofence
+    needs. numpy arrays or CPU/GPU torch tensors, any float dtype.
 
     Returns ``(command, intervened, info)``: the input command unchanged (as float64) when it is
-    safe, else the nearest safe velocity found (norm <= v_max), else -- nothing safe -- the
-    brake (:func:`brake_command`), or a candidate whose first violation comes later. Inside
+    safe, else the nearest safe velocity found (norm <= v_max; reason "adjusted"), else the
+    nearest that keeps the moving points' clearance without its growth ("tight"), else --
+    nothing safe -- the brake (:func:`brake_command`) or the candidate that meets a static
+    point latest and comes least deep into what moves ("no_safe_command"). Inside
     the clearance already, safe means leaving it. Never raises for bad data: a
     non-finite command gives the brake, a non-finite velocity hover (zero), a cloud that is mostly
-    non-finite or not [N,3] the brake. An empty cloud has nothing to avoid: the command passes
+    non-finite or not [N,3] the brake, and so does a geofence without a finite position. An empty
+    cloud has nothing to avoid: the command passes
     (a missing or stale cloud is the navigator's to hold on, as it does).
     """
     checked = _checked(command, velocity, cfg)
     if isinstance(checked, ShieldResult):
         return checked
     c, v = checked
+    fence = _fence(position, cfg)
+    if fence is None:
+        return _fallback("invalid_position", brake_command(v, cfg))
     cloud, hidden = _cloud(points), _cloud(unseen)
     if cloud is None or hidden is None:
         return _fallback("malformed_points", brake_command(v, cfg))
@@ -503,7 +538,7 @@ def shield(
         if prev is None or shift is None or interval <= 0:
             prev, shift, interval = NO_POINTS, np.zeros(3), 0.0
     return _run(c, v, cloud, cloud.shape[1], np.zeros(3), hidden, prev, prev.shape[1], shift,
-                interval, _scalar(age), flows, cfg)
+                interval, _scalar(age), flows, fence, cfg)
 
 
 def _checked(command: Any, velocity: Any,
@@ -519,15 +554,26 @@ def _checked(command: Any, velocity: Any,
     return c, v
 
 
+def _fence(position: Any, cfg: ShieldConfig) -> np.ndarray | None:
+    """The geofence relative to the UAV as the kernel reads it (open: inf everywhere, whatever
+    the position); None for a fence without a finite position to place it by."""
+    if not cfg.fenced:
+        return OPEN
+    p = _vector(position)
+    return None if p is None else cfg.fence(p)
+
+
+
 def _run(c: np.ndarray, v: np.ndarray, scan: np.ndarray, count: int, shift: np.ndarray,
          unseen: np.ndarray, prev: np.ndarray, prev_count: int, offset: np.ndarray, dt: float,
-         age: float, flows: np.ndarray, cfg: ShieldConfig) -> ShieldResult:
+         age: float, flows: np.ndarray, fence: np.ndarray, cfg: ShieldConfig) -> ShieldResult:
     """The kernel on clouds as it reads them (``kernels._classify``) and its result."""
     out = np.empty(3)
     stats = np.empty(K.N_STATS)
     code = K.shield_kernel(c, v, scan, count, shift.astype(np.float64), unseen, prev,
                            prev_count, offset.astype(np.float64), dt, max(age, 0.0), flows,
-                           cfg.candidates(), _scales(cfg), cfg.kernel_params(), out, stats)
+                           fence, cfg.candidates(), _scales(cfg), cfg.kernel_params(), out,
+                           stats)
     violation = stats[K.S_VIOLATION] if stats[K.S_VIOLATION] > 0 else math.inf
     nearest = stats[K.S_NEAREST] if stats[K.S_NEAREST] < cfg.clearance else math.inf
     info = ShieldInfo(REASONS[code], int(stats[K.S_POINTS]), int(stats[K.S_INVALID]),
