@@ -443,7 +443,7 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
     group starts, group boxes) extrapolated to t, counted from when the scan was taken, ``age``
     seconds ago."""
     pts, start, box, fence = statics
-    mpos, mvel, gstart, gbox = movers
+    gbox = movers[3]
     tau, accel, vmax, period = prm[TAU], prm[ACCEL], prm[VMAX], prm[PERIOD]
     dt, radius = prm[STEP], prm[RADIUS]
     inv = 1.0 / prm[CELL]
@@ -481,20 +481,8 @@ def _violation(v0, c, prm, statics, movers, g, clearance, limit, age):
         x, y, z = x + vx * dt, y + vy * dt, z + vz * dt
         t = s * dt + age
         r = min(prm[CLEARANCE] + prm[GROWTH] * t, limit)
-        r2 = r * r
-        for k in range(gbox.shape[0]):
-            # The group's swept box at t bounds every one of its extrapolated points.
-            dx = max(gbox[k, 0] + t * gbox[k, 6] - x, x - gbox[k, 3] - t * gbox[k, 9], 0.0)
-            dy = max(gbox[k, 1] + t * gbox[k, 7] - y, y - gbox[k, 4] - t * gbox[k, 10], 0.0)
-            dz = max(gbox[k, 2] + t * gbox[k, 8] - z, z - gbox[k, 5] - t * gbox[k, 11], 0.0)
-            if dx * dx + dy * dy + dz * dz >= r2:
-                continue
-            for j in range(gstart[k], gstart[k + 1]):
-                dx = mpos[j, 0] + t * mvel[j, 0] - x
-                dy = mpos[j, 1] + t * mvel[j, 1] - y
-                dz = mpos[j, 2] + t * mvel[j, 2] - z
-                if dx * dx + dy * dy + dz * dz < r2:
-                    return s
+        if _mover_nearest(x, y, z, t, movers, r * r, True) < r * r:
+            return s
     return hit
 
 
@@ -503,7 +491,6 @@ def _mover_depth(v0, c, prm, movers, limit, age):
     """How deep command c, held for MOVER_HORIZON (as :func:`_violation` flies it), comes into
     the clearance of the moving points: the largest shortfall of its distance to one below
     what it must keep (0: none). Groups whose swept box is out of reach are not read."""
-    mpos, mvel, gstart, gbox = movers
     tau, accel, vmax, dt = prm[TAU], prm[ACCEL], prm[VMAX], prm[STEP]
     worst = 0.0
     vx, vy, vz = v0[0], v0[1], v0[2]
@@ -513,20 +500,35 @@ def _mover_depth(v0, c, prm, movers, limit, age):
         x, y, z = x + vx * dt, y + vy * dt, z + vz * dt
         t = s * dt + age
         r = min(prm[CLEARANCE] + prm[GROWTH] * t, limit)
-        near = r * r  # only what is nearer than r counts
-        for k in range(gbox.shape[0]):
-            dx = max(gbox[k, 0] + t * gbox[k, 6] - x, x - gbox[k, 3] - t * gbox[k, 9], 0.0)
-            dy = max(gbox[k, 1] + t * gbox[k, 7] - y, y - gbox[k, 4] - t * gbox[k, 10], 0.0)
-            dz = max(gbox[k, 2] + t * gbox[k, 8] - z, z - gbox[k, 5] - t * gbox[k, 11], 0.0)
-            if dx * dx + dy * dy + dz * dz >= near:
-                continue
-            for j in range(gstart[k], gstart[k + 1]):
-                dx = mpos[j, 0] + t * mvel[j, 0] - x
-                dy = mpos[j, 1] + t * mvel[j, 1] - y
-                dz = mpos[j, 2] + t * mvel[j, 2] - z
-                near = min(near, dx * dx + dy * dy + dz * dz)
+        near = _mover_nearest(x, y, z, t, movers, r * r, False)
         worst = max(worst, r - math.sqrt(near))
     return worst
+
+
+@nb.njit(**JIT)
+def _mover_nearest(x, y, z, t, movers, bound2, first):
+    """Squared distance from (x, y, z) to the nearest moving point extrapolated to t, if below
+    ``bound2`` (else ``bound2``); with ``first`` it returns at the first one found. Groups
+    whose swept box at t (which bounds every one of their extrapolated points) is that far are
+    not read."""
+    mpos, mvel, gstart, gbox = movers
+    near = bound2
+    for k in range(gbox.shape[0]):
+        dx = max(gbox[k, 0] + t * gbox[k, 6] - x, x - gbox[k, 3] - t * gbox[k, 9], 0.0)
+        dy = max(gbox[k, 1] + t * gbox[k, 7] - y, y - gbox[k, 4] - t * gbox[k, 10], 0.0)
+        dz = max(gbox[k, 2] + t * gbox[k, 8] - z, z - gbox[k, 5] - t * gbox[k, 11], 0.0)
+        if dx * dx + dy * dy + dz * dz >= near:
+            continue
+        for j in range(gstart[k], gstart[k + 1]):
+            dx = mpos[j, 0] + t * mvel[j, 0] - x
+            dy = mpos[j, 1] + t * mvel[j, 1] - y
+            dz = mpos[j, 2] + t * mvel[j, 2] - z
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 < near:
+                near = d2
+                if first:
+                    return near
+    return near
 
 
 @nb.njit(**INLINE)
