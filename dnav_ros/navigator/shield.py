@@ -59,7 +59,7 @@ REASONS = {K.CLEAR: "clear", K.ADJUSTED: "adjusted", K.NO_SAFE: "no_safe_command
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    """The shield's vehicle model, clearance, reach, motion estimate and candidate set.
+    """The shield's vehicle model, clearance, reach, motion estimate, candidate set and geofence.
 
     Defaults: the simulator's vehicle (VehicleConfig: v_max 3 m/s, tau 0.45 s, 6 m/s^2) at the
     navigator's 20 Hz, and its 0.3 m collision radius (SimConfig.collision_radius). The
