@@ -215,6 +215,29 @@ def test_no_fit_before_the_buffer_holds_the_warm_up_labels(tmp_path):
     assert np.isnan(mse[96][-2]) and all(np.isnan(x) for x in mse[200])
 
 
+def test_the_teachers_altitude_band_comes_in_over_the_first_band_labels(tmp_path):
+    """dagger_band_labels: the teacher's altitude_weight rises linearly from 0 to the
+    configured one (ExpertConfig's 8) over that many labels; 0 gives it all from the start."""
+    from dnav_ros.train.dagger import imitate
+
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text("name: tiny\nhorizon: 10\nworld:\n  n_static: 0\n")
+    with pytest.raises(ValueError, match="band"):
+        TrainConfig(stage="imitate", dagger_band_labels=-1)
+    weights = {}
+    for band in (0, 48):
+        tcfg = TrainConfig(stage="imitate", scenario=str(scenario), envs=4, timesteps=16,
+                           dagger_buffer=200, dagger_batch=8, log_seconds=0.0,
+                           dagger_beta_labels=0, compile=False, dagger_band_labels=band)
+        imitate(tcfg, tmp_path / f"band{band}")
+        lines = (tmp_path / f"band{band}" / "progress.jsonl").read_text().splitlines()
+        weights[band] = [json.loads(x)["teacher_altitude_weight"] for x in lines]
+    assert weights[0] == [8.0] * 16
+    # Each tick labels 4 envs: the weight of tick k is 8 * 4k / 48, then 8.
+    assert weights[48] == pytest.approx([8.0 * min(1.0, 4 * k / 48) for k in range(16)],
+                                        abs=1e-4)
+
+
 def test_the_learning_rate_warms_up_over_the_first_fit_steps_and_stays_warm_on_resume():
     """dagger_lr_warmup_steps 4: the fit steps run at 1/4, 2/4, 3/4 of the rate, then all of
     it, counted over the run (a resumed run's counters), not over the process."""

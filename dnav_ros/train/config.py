@@ -97,6 +97,12 @@ class TrainConfig:
     # by about the learning rate whatever its gradient (the moment estimates start at that
     # gradient), which perturbs a trained student everywhere at once; 0: no warm-up.
     dagger_lr_warmup_steps: int = 0
+    # Labels over which the teacher's altitude band comes in: its ExpertConfig.altitude_weight
+    # rises linearly from 0 to the configured value (counted over the whole run, resumes
+    # included). A student trained without the band and continued with it at full weight is
+    # asked to unlearn its altitude at once, and every such continuation lost much of its
+    # success (docs/training.md); 0: the full weight from the first label.
+    dagger_band_labels: int = 0
     # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
     # with the visible radius = the student's sensing radius).
     expert: str = ""
@@ -131,6 +137,8 @@ class TrainConfig:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
         if self.dagger_warmup_labels > self.dagger_buffer:
             raise ValueError("TrainConfig: dagger_warmup_labels must fit in dagger_buffer")
+        if self.dagger_band_labels < 0:
+            raise ValueError("TrainConfig: dagger_band_labels >= 0")
         if self.dagger_near_weight < 0 or self.dagger_near_distance <= 0:
             raise ValueError("TrainConfig: dagger_near_weight >= 0, dagger_near_distance > 0")
         if self.exploration_std < 0:

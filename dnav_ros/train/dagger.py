@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +116,14 @@ def expert_config(tcfg: TrainConfig, pcfg: PerceptionConfig) -> ExpertConfig:
 
         values.update(yaml.safe_load(Path(tcfg.expert).read_text()) or {})
     return from_dict(ExpertConfig, values, where=tcfg.expert)
+
+
+def band_weight(tcfg: TrainConfig, full: float, labels: int) -> float:
+    """The teacher's altitude-band weight after ``labels`` labels: 0 -> ``full`` (the
+    configured ExpertConfig.altitude_weight) over the first ``dagger_band_labels``."""
+    if tcfg.dagger_band_labels <= 0:
+        return full
+    return full * min(1.0, labels / tcfg.dagger_band_labels)
 
 
 def beta(tcfg: TrainConfig, labels: int) -> float:
@@ -213,9 +221,9 @@ def imitate(
     ranges = randomisation(tcfg)  # recorded as the simulators below read it
     # Each scenario of a mixture its own simulator and teacher (seeded apart), each rank its own.
     offset = tcfg.seed + counters["step"] + RANK_SEED * ranks.rank
+    teacher = expert_config(tcfg, pcfg)
     parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
-                                offset + 100_003 * k, device="cpu"),
-                   Expert(expert_config(tcfg, pcfg)))
+                                offset + 100_003 * k, device="cpu"), Expert(teacher))
              for k, name in enumerate(names)]
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
     gen = torch.Generator().manual_seed(offset)
@@ -247,8 +255,11 @@ def imitate(
     with interruptible():
         try:
             while counters["step"] < tcfg.timesteps:
+                band = band_weight(tcfg, teacher.altitude_weight, counters["labels"])
                 for part in parts:
                     with split("expert"):
+                        if part.expert.cfg.altitude_weight != band:
+                            part.expert.cfg = replace(teacher, altitude_weight=band)
                         label = part.expert.act(part.env)
                     with split("inference"), torch.no_grad():
                         student = network(*(getattr(part.obs, name) for name in INPUTS))[0]
@@ -285,6 +296,7 @@ def imitate(
                                                  / max(now - last_log, 1e-9), 1),
                         "elapsed_s": round(now - started, 3),
                         "beta": round(beta(tcfg, counters["labels"]), 4),
+                        "teacher_altitude_weight": round(parts[0].expert.cfg.altitude_weight, 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
                         "buffer": buffer.size, "split_s": split.summary(),
                         "ranks": ranks.world_size,
