@@ -563,7 +563,6 @@ def _fence(position: Any, cfg: ShieldConfig) -> np.ndarray | None:
     return None if p is None else cfg.fence(p)
 
 
-
 def _run(c: np.ndarray, v: np.ndarray, scan: np.ndarray, count: int, shift: np.ndarray,
          unseen: np.ndarray, prev: np.ndarray, prev_count: int, offset: np.ndarray, dt: float,
          age: float, flows: np.ndarray, fence: np.ndarray, cfg: ShieldConfig) -> ShieldResult:
