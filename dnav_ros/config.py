@@ -79,6 +79,33 @@ def overlaid(obj: T, overrides: dict[str, Any], *, where: str = "") -> T:
     return from_dict(type(obj), merge(to_dict(obj), overrides), where=where)
 
 
+def interpolated(a: T, b: T, s: float) -> T:
+    """The dataclass ``s`` of the way from ``a`` (s = 0) to ``b`` (s = 1): every number that
+    differs goes linearly, each end of a (lo, hi) range on its own (an integer rounds); any
+    other field that differs is an error, since it has no halfway."""
+    def mix(x: Any, y: Any, where: str) -> Any:
+        if x == y:
+            return x
+        if dataclasses.is_dataclass(x):
+            return dataclasses.replace(x, **{
+                f.name: mix(getattr(x, f.name), getattr(y, f.name), f"{where}.{f.name}")
+                for f in dataclasses.fields(x)})
+        if isinstance(x, tuple) and isinstance(y, tuple) and len(x) == len(y):
+            return tuple(mix(u, v, where) for u, v in zip(x, y, strict=True))
+        numbers = (int, float)
+        if (isinstance(x, numbers) and isinstance(y, numbers)
+                and not isinstance(x, bool) and not isinstance(y, bool)):
+            value = x + s * (y - x)
+            return round(value) if isinstance(x, int) and isinstance(y, int) else value
+        raise ConfigError(f"{where}: no value between {x!r} and {y!r}")
+
+    if not 0.0 <= s <= 1.0:
+        raise ValueError(f"interpolated: s must be in [0, 1], not {s}")
+    if s in (0.0, 1.0):  # the ends themselves, not a rounding of them
+        return a if s == 0.0 else b
+    return mix(a, b, type(a).__name__)
+
+
 def load_yaml(cls: type[T], path: str | Path, section: str | None = None) -> T:
     """Load ``cls`` from a YAML file, optionally from one top-level ``section`` of it."""
     with open(path) as fh:

@@ -270,3 +270,28 @@ def test_the_learning_rate_warms_up_over_the_first_fit_steps_and_stays_warm_on_r
     resumed = {"samples": 2 * 8, "owed": 8.0}  # two steps done before a resume
     _fit(tcfg, network, optimizer, buffer, torch.Generator().manual_seed(0), resumed, deque())
     assert rates == pytest.approx([7.5e-4])
+
+
+def test_the_ranges_come_in_over_their_labels_from_the_first_label_flown_with_them(tmp_path):
+    """dagger_randomise_labels: the episodes' draws go from the scenario's own values to the
+    ranges of randomise linearly over that many labels, counted from the first label flown
+    with them: a resume that adds them starts there."""
+    from dnav_ros.train.dagger import imitate
+
+    scenario = tmp_path / "tiny.yaml"
+    scenario.write_text("name: tiny\nhorizon: 10\nworld:\n  n_static: 0\n")
+    ranges = tmp_path / "ranges.yaml"
+    ranges.write_text("vehicle:\n  tau_min: 0.2\n  tau_max: 0.8\nlidar:\n  dropout: [0.0, 0.4]\n")
+    with pytest.raises(ValueError, match="randomise"):
+        TrainConfig(stage="imitate", dagger_randomise_labels=100)
+    common = dict(stage="imitate", scenario=str(scenario), envs=4, dagger_buffer=200,
+                  dagger_batch=8, log_seconds=0.0, dagger_beta_labels=0, compile=False)
+    run = tmp_path / "run"
+    imitate(TrainConfig(timesteps=4, **common), run)  # 16 labels without the ranges
+    imitate(TrainConfig(timesteps=20, randomise=str(ranges), dagger_randomise_labels=32,
+                        **common), run, resume=True)
+    lines = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
+    assert [x["randomise_scale"] for x in lines[:4]] == [1.0] * 4  # nothing to bring in
+    # Resumed at 16 labels: tick k of the resume draws 4k / 32 of the way, then all of it.
+    assert [x["randomise_scale"] for x in lines[4:]] == pytest.approx(
+        [min(1.0, 4 * k / 32) for k in range(16)], abs=1e-4)

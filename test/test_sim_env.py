@@ -353,3 +353,45 @@ def test_perception_comes_from_the_simulator_or_is_refused() -> None:
     assert NavEnv(narrow, batch_size=1, seed=0, device="cpu").pcfg == pcfg
     with pytest.raises(ValueError, match=r"max_speed 3\.0 \(simulator: 2\.0\).*elevation_min_deg"):
         NavEnv(narrow, PerceptionConfig(), batch_size=1, seed=0, device="cpu")
+
+
+def test_ranges_brought_in_partway_are_what_new_episodes_draw() -> None:
+    """SimConfig.partway moves every per-episode range linearly from the scenario's own value
+    (s = 0) to the randomised one (s = 1), an integer range rounding; NavEnv.draw_from makes
+    the next episodes draw from it and refuses anything the built simulator cannot follow."""
+    from dnav_ros.config import ConfigError, interpolated
+
+    nominal = load_scenario("medium_dynamic")
+    full = dataclasses.replace(
+        nominal,
+        vehicle=dataclasses.replace(nominal.vehicle, tau_min=0.2, tau_max=0.8,
+                                    max_accel=(2.5, 8.0), command_delay=(0, 3)),
+        lidar=dataclasses.replace(nominal.lidar, range_noise_std=(0.02, 0.3), dropout=(0.0, 0.4)))
+    assert full.partway(nominal, 0.0) == nominal and full.partway(nominal, 1.0) == full
+    half = full.partway(nominal, 0.5)
+    assert (half.vehicle.tau_min, half.vehicle.tau_max) == pytest.approx((0.325, 0.625))
+    assert half.vehicle.max_accel == pytest.approx((4.25, 7.0))
+    assert half.vehicle.command_delay == (0, 2)  # 1.5 rounds to an integer
+    assert half.lidar.range_noise_std == pytest.approx((0.02, 0.16))
+    assert half.lidar.dropout == pytest.approx((0.0, 0.2))
+    with pytest.raises(ConfigError, match="no value between"):
+        interpolated(nominal, dataclasses.replace(nominal, name="other"), 0.5)
+    with pytest.raises(ValueError, match="0, 1"):
+        interpolated(1.0, 2.0, 1.5)
+
+    env = NavEnv(full, batch_size=64, seed=5, device="cpu")
+    for cfg in (full.partway(nominal, 0.0), half):
+        env.draw_from(cfg)
+        env.reset()
+        v, lidar, tau, dropout = cfg.vehicle, cfg.lidar, env.vehicle.tau, env.lidar.dropout
+        assert v.tau_min - 1e-6 <= tau.min() <= tau.max() <= v.tau_max + 1e-6
+        assert int(env.vehicle.delay.max()) <= v.command_delay[1]
+        assert lidar.dropout[0] <= dropout.min() <= dropout.max() <= lidar.dropout[1]
+    assert env.vehicle.tau.max() - env.vehicle.tau.min() > 0.2  # the half range, not a value
+    with pytest.raises(ValueError, match="drawn per episode"):
+        env.draw_from(dataclasses.replace(half, world=dataclasses.replace(
+            half.world, n_linear=half.world.n_linear + 1)))
+    longer = dataclasses.replace(full, vehicle=dataclasses.replace(full.vehicle,
+                                                                   command_delay=(0, 4)))
+    with pytest.raises(ValueError, match="delay line"):
+        env.draw_from(longer)

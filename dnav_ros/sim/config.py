@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
 
-from dnav_ros.config import load_yaml
+from dnav_ros.config import interpolated, load_yaml
 from dnav_ros.perception.config import PerceptionConfig
 
 
@@ -214,6 +214,14 @@ class RewardConfig:
     altitude_margin: float = 0.2
 
 
+# The fields each new episode draws from (Vehicle.reset, Lidar.reset), per part of SimConfig:
+# what can change in a built simulator (NavEnv.draw_from).
+EPISODE_DRAWS = {
+    "vehicle": ("tau_min", "tau_max", "max_accel", "command_delay", "drag", "odometry"),
+    "lidar": ("range_noise_std", "dropout"),
+}
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """One scenario: world, sensor, vehicle, reward and episode rules."""
@@ -246,6 +254,15 @@ class SimConfig:
             "elevation_max_deg": self.lidar.elevation_max_deg,
             **overrides,
         })
+
+    def partway(self, nominal: SimConfig, s: float) -> SimConfig:
+        """This configuration with its per-episode draws (EPISODE_DRAWS) ``s`` of the way
+        from ``nominal``'s to its own (:func:`~dnav_ros.config.interpolated`): s = 0 draws
+        every episode as ``nominal`` does, s = 1 as this one; the rest stays this one's."""
+        return replace(self, **{part: replace(getattr(self, part), **{
+            name: interpolated(getattr(getattr(nominal, part), name),
+                               getattr(getattr(self, part), name), s) for name in names})
+            for part, names in EPISODE_DRAWS.items()})
 
     def check_perception(self, pcfg: PerceptionConfig) -> None:
         """Refuse a perception configuration (a model's sidecar) that disagrees with this

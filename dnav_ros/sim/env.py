@@ -13,6 +13,7 @@ next episode) it is perceived from its last scan at the terminal pose, before th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -32,7 +33,7 @@ from dnav_ros.perception import (
 from dnav_ros.perception.frames import reference_yaw
 from dnav_ros.sim import backends as sim_backends
 from dnav_ros.sim import rewards
-from dnav_ros.sim.config import SimConfig
+from dnav_ros.sim.config import EPISODE_DRAWS, SimConfig
 from dnav_ros.sim.lidar import Lidar
 from dnav_ros.sim.vehicle import Vehicle
 from dnav_ros.sim.world import World, batch_seed
@@ -100,7 +101,7 @@ class NavEnv:
 
         ``backend`` (:mod:`dnav_ros.backend`; default by device) runs the vehicle, the rewards
         and the perception of every step."""
-        self.cfg = cfg
+        self.cfg = self.built = cfg  # cfg: as new episodes draw now (draw_from)
         self.pcfg = perception or cfg.perception()
         cfg.check_perception(self.pcfg)
         self.batch_size = b = batch_size
@@ -141,6 +142,26 @@ class NavEnv:
         self.speed_sum = torch.zeros(b, device=dev)
         self.psi0 = torch.zeros(b, device=dev)
         self.obs: Observation | None = None
+
+    def draw_from(self, cfg: SimConfig) -> None:
+        """New episodes draw their vehicle and sensor (lag, acceleration limit, delay, drag,
+        odometry error, range noise, dropout) from ``cfg``'s ranges from now on; running
+        episodes keep theirs and the worlds stay as built. For ranges brought in over a
+        training run: ``cfg`` may differ from the built one only in those fields and may not
+        delay commands longer than the built delay line holds."""
+        built = self.built
+        kept = {part: dataclasses.replace(getattr(cfg, part), **{
+                    name: getattr(getattr(built, part), name) for name in names})
+                for part, names in EPISODE_DRAWS.items()}
+        if dataclasses.replace(cfg, **kept) != built:
+            raise ValueError("NavEnv.draw_from: only the ranges drawn per episode may change "
+                             f"({EPISODE_DRAWS})")
+        if (cfg.vehicle.command_delay[1] > built.vehicle.command_delay[1]
+                or cfg.lidar.range_noise_std[1] > built.lidar.range_noise_std[1]):
+            raise ValueError("NavEnv.draw_from: a longer delay or more range noise than the "
+                             "simulator was built for (its delay line, its rays' reach)")
+        self.cfg = cfg
+        self.vehicle.cfg, self.lidar.cfg = cfg.vehicle, cfg.lidar
 
     # ------------------------------------------------------------------------------ helpers
     def _np(self, t: Tensor) -> np.ndarray:

@@ -103,6 +103,14 @@ class TrainConfig:
     # asked to unlearn its altitude at once, and every such continuation lost much of its
     # success (docs/training.md); 0: the full weight from the first label.
     dagger_band_labels: int = 0
+    # Labels over which the ranges of ``randomise`` come in: each new episode draws its vehicle
+    # and sensor (SimConfig.partway) s of the way from the scenario's own values to the
+    # ranges, s rising linearly from 0 to 1 over this many labels counted from the first label
+    # flown with the ranges (so a resume that adds --randomise starts its ramp there). The
+    # ranges all at once cost a student trained without them much of its success
+    # (docs/training.md); the world's additions (thin poles) are there from the start, since
+    # a world's obstacles are laid out when it is built. 0: the full ranges at once.
+    dagger_randomise_labels: int = 0
     # YAML file of ExpertConfig fields for the imitate stage's teacher (empty: the defaults,
     # with the visible radius = the student's sensing radius).
     expert: str = ""
@@ -137,8 +145,11 @@ class TrainConfig:
             raise ValueError("TrainConfig: dagger_batch >= 1, dagger_updates_per_label >= 0")
         if self.dagger_warmup_labels > self.dagger_buffer:
             raise ValueError("TrainConfig: dagger_warmup_labels must fit in dagger_buffer")
-        if self.dagger_band_labels < 0:
-            raise ValueError("TrainConfig: dagger_band_labels >= 0")
+        if self.dagger_band_labels < 0 or self.dagger_randomise_labels < 0:
+            raise ValueError("TrainConfig: dagger_band_labels, dagger_randomise_labels >= 0")
+        if self.dagger_randomise_labels and not self.randomise:
+            raise ValueError("TrainConfig: dagger_randomise_labels brings in the ranges of "
+                             "randomise, and none is given")
         if self.dagger_near_weight < 0 or self.dagger_near_distance <= 0:
             raise ValueError("TrainConfig: dagger_near_weight >= 0, dagger_near_distance > 0")
         if self.exploration_std < 0:

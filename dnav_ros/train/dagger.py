@@ -36,6 +36,7 @@ from dnav_ros.perception.observation import Observation, observation_shapes
 from dnav_ros.policy.config import NetworkConfig
 from dnav_ros.policy.export import load_checkpoint, save_checkpoint, written_atomically
 from dnav_ros.policy.network import DNavNetwork
+from dnav_ros.sim.config import SimConfig
 from dnav_ros.sim.env import NavEnv
 from dnav_ros.train import distributed
 from dnav_ros.train.config import CHECKPOINT, OPTIMIZER, PROGRESS, TrainConfig, randomisation
@@ -126,6 +127,16 @@ def band_weight(tcfg: TrainConfig, full: float, labels: int) -> float:
     return full * min(1.0, labels / tcfg.dagger_band_labels)
 
 
+def randomise_scale(tcfg: TrainConfig, counters: dict) -> float:
+    """How far the episodes' draws are from the scenario's own values to the ranges of
+    ``tcfg.randomise`` (SimConfig.partway): 0 -> 1 over ``dagger_randomise_labels`` from the
+    first label flown with them (``counters["randomise_from"]``)."""
+    if tcfg.dagger_randomise_labels <= 0:
+        return 1.0
+    since = counters["labels"] - counters["randomise_from"]
+    return min(1.0, since / tcfg.dagger_randomise_labels)
+
+
 def beta(tcfg: TrainConfig, labels: int) -> float:
     """Probability that a new episode is flown by the expert: 1 -> 0 over the first
     ``dagger_beta_labels`` labels."""
@@ -165,6 +176,9 @@ class _Part:
     name: str
     env: NavEnv
     expert: Expert
+    full: SimConfig  # the scenario with the ranges of tcfg.randomise
+    nominal: SimConfig  # without them: where a ramp of them starts
+    scale: float = 1.0  # of the ranges, as the simulator draws new episodes now
     obs: Observation | None = None
     by_expert: Tensor | None = None
 
@@ -219,12 +233,24 @@ def imitate(
         counters.update(state["counters"])
     envs = tcfg.envs // len(names)
     ranges = randomisation(tcfg)  # recorded as the simulators below read it
+    if ranges:
+        counters.setdefault("randomise_from", counters["labels"])
     # Each scenario of a mixture its own simulator and teacher (seeded apart), each rank its own.
     offset = tcfg.seed + counters["step"] + RANK_SEED * ranks.rank
     teacher = expert_config(tcfg, pcfg)
-    parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
-                                offset + 100_003 * k, device="cpu"), Expert(teacher))
-             for k, name in enumerate(names)]
+    parts = []
+    for k, name in enumerate(names):
+        full = training_scenario(tcfg, name)
+        parts.append(_Part(name, NavEnv(full, pcfg, envs, offset + 100_003 * k, device="cpu"),
+                           Expert(teacher), full, training_scenario(tcfg, name, randomised=False)))
+
+    def draw_ranges() -> None:
+        scale = randomise_scale(tcfg, counters)
+        for part in parts:
+            if part.scale != scale:
+                part.env.draw_from(part.full.partway(part.nominal, scale))
+                part.scale = scale
+
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
     gen = torch.Generator().manual_seed(offset)
     outcomes = {name: Outcomes() for name in ("all", *names)}
@@ -249,6 +275,7 @@ def imitate(
 
     started = last_log = last_checkpoint = time.monotonic()
     logged_labels = counters["labels"]
+    draw_ranges()
     for part in parts:
         part.obs = part.env.reset()
         part.by_expert = torch.rand(envs, generator=gen) < beta(tcfg, counters["labels"])
@@ -256,6 +283,7 @@ def imitate(
         try:
             while counters["step"] < tcfg.timesteps:
                 band = band_weight(tcfg, teacher.altitude_weight, counters["labels"])
+                draw_ranges()
                 for part in parts:
                     with split("expert"):
                         if part.expert.cfg.altitude_weight != band:
@@ -297,6 +325,7 @@ def imitate(
                         "elapsed_s": round(now - started, 3),
                         "beta": round(beta(tcfg, counters["labels"]), 4),
                         "teacher_altitude_weight": round(parts[0].expert.cfg.altitude_weight, 4),
+                        "randomise_scale": round(parts[0].scale, 4),
                         "imitation_mse": float(np.mean(losses)) if losses else float("nan"),
                         "buffer": buffer.size, "split_s": split.summary(),
                         "ranks": ranks.world_size,

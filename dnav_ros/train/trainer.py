@@ -279,11 +279,12 @@ def success_hold_value(tcfg: TrainConfig, sim: SimConfig) -> float:
     return gamma * (1.0 + sim.reward.goal) / (1.0 - gamma)
 
 
-def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
+def training_scenario(tcfg: TrainConfig, name: str | None = None, *,
+                      randomised: bool = True) -> SimConfig:
     """The simulator configuration a training run of ``tcfg`` flies: its stage's scenario (or
     ``name``, one of a mixture's) as its YAML defines it -- ring_crossing's turns on the way-goal
     targets and R_cross (eq. 14), which ``tcfg.way_goal`` / ``tcfg.cross_reward`` may turn off
-    -- with roofs drawn with ``tcfg.ceiling_probability`` and the ranges of
+    -- with roofs drawn with ``tcfg.ceiling_probability`` and (``randomised``) the ranges of
     ``tcfg.randomise`` laid over it."""
     sim = load_scenario(name or tcfg.scenario_name)
     sim = replace(
@@ -292,7 +293,7 @@ def training_scenario(tcfg: TrainConfig, name: str | None = None) -> SimConfig:
         reward=replace(sim.reward, crossing=sim.reward.crossing and tcfg.cross_reward),
         world=replace(sim.world, ceiling_probability=tcfg.ceiling_probability),
     )
-    return overlaid(sim, randomisation(tcfg), where=tcfg.randomise)
+    return overlaid(sim, randomisation(tcfg), where=tcfg.randomise) if randomised else sim
 
 
 def build(
