@@ -193,6 +193,32 @@ def test_route_goes_around_a_wall() -> None:
     assert field_at(field, 0.4, 5.0, 10.0) == pytest.approx(around, rel=0.08)
 
 
+def test_the_route_knows_the_whole_map_or_what_the_vehicle_has_had_in_sight() -> None:
+    """route_map "map": the route goes round a wall 13 m ahead from the start; "seen": only
+    once the wall has come within visible_radius, and then for the rest of the episode;
+    "visible": only while it is within it."""
+    env = hand_built()
+    env.world.boxes[0, 0] = (20.0, 20.0, 3.0, 0.3, 6.0, 3.0, 1.0, 0.0)  # x = 20, y 14..26
+    straight = 35.0 - 6.5
+    routes = {}
+    for kind in ("map", "seen", "visible"):
+        expert = Expert(ExpertConfig(route_map=kind, route_every_s=0.0))
+        at = []
+        for x in (6.5, 14.5, 6.5):  # far, near (the wall's footprint within 5 m), far again
+            place(env, (x, 20.0, 1.5), (35.0, 20.0, 1.5))
+            expert.plan(env)
+            env.steps[:] = 1  # the episode goes on: no new episode's route
+            at.append(field_at(expert.fields[0, 0], expert.cfg.route_cell, 6.5, 20.0))
+        routes[kind] = at
+        env.steps[:] = 0
+    detour = routes["map"][0]
+    assert detour > straight + 2.0 and routes["map"] == pytest.approx([detour] * 3)
+    assert routes["seen"] == pytest.approx([straight, detour, detour], rel=0.08)
+    assert routes["visible"] == pytest.approx([straight, detour, straight], rel=0.08)
+    with pytest.raises(ValueError):
+        ExpertConfig(route_map="memory")
+
+
 def test_expert_is_a_privileged_evaluation_baseline() -> None:
     sim = load_scenario("dense_static")
     result = evaluate(Expert(), sim, episodes=4, seed=0)

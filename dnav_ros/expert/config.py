@@ -67,6 +67,14 @@ class ExpertConfig:
     # dense_static 0.78 -> 0.94, medium_dynamic 0.88 -> 0.92).
     route_inflation: float = 0.8
     route_blocked_cost: float = 10.0
+    # Which static obstacles the route knows: "map", all of them (a prior of the whole static
+    # world, computed once per episode); "seen", those the vehicle has had within
+    # visible_radius so far this episode; "visible", those within it now. The last two are
+    # recomputed when the set changes, at most every route_every_s: a route over what the
+    # student can see (or has seen) leads round the clusters in view without labels that
+    # depend on a map the student never observes.
+    route_map: str = "map"
+    route_every_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 < self.check_s <= self.commit_s <= self.horizon_s:
@@ -78,7 +86,8 @@ class ExpertConfig:
                              f"{self}")
         if (self.visible_radius <= 0.0 or self.influence <= 0.0 or self.margin < 0.0
                 or self.clear_below < 0.0 or self.altitude_weight < 0.0
-                or self.previous not in ("command", "velocity")):
+                or self.previous not in ("command", "velocity")
+                or self.route_map not in ("map", "seen", "visible") or self.route_every_s < 0.0):
             raise ValueError(f"ExpertConfig: invalid {self}")
 
     @property

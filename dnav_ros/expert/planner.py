@@ -48,6 +48,10 @@ class Expert:
         self.speeds = np.asarray(cfg.speeds, np.float64)
         self.previous: np.ndarray | None = None
         self.fields: np.ndarray | None = None  # [B, targets, ny, nx] cost-to-go, per episode
+        # route_map "seen" / "visible": the static obstacles each env's route knows [B, boxes +
+        # cylinders] and the ticks since it was computed [B].
+        self.known: np.ndarray | None = None
+        self.route_age: np.ndarray | None = None
         self.free: np.ndarray | None = None  # whether each env's last plan had a free candidate
 
     @property
@@ -120,21 +124,44 @@ class Expert:
                   for extent in env.cfg.world.size[:2])
         return env.targets.shape[1], ny, nx
 
-    def _route(self, env: NavEnv, envs: np.ndarray) -> None:
-        """Cost-to-go fields toward every target of the envs in bool mask ``envs``."""
+    def _route(self, env: NavEnv, new: np.ndarray) -> None:
+        """Cost-to-go fields toward every target of the envs in bool mask ``new`` (new
+        episodes) and, with ``route_map`` "seen" / "visible", of the envs whose known
+        obstacles changed at least ``route_every_s`` after their last route."""
         c, world = self.cfg, env.world
         shape = self._field_shape(env)
         targets = env.targets.cpu().numpy().astype(np.float64)
         if self.fields is None:
             self.fields = np.zeros((env.batch_size, *shape), np.float32)
+        nb, nc = world.n_static_boxes, world.n_static_cyl
+        boxes, cylinders = world.boxes[:, :nb], world.cylinders[:, :nc]
+        known = None
+        if c.route_map != "map":
+            if self.known is None or self.known.shape != (env.batch_size, nb + nc):
+                self.known = np.zeros((env.batch_size, nb + nc), bool)
+                self.route_age = np.zeros(env.batch_size, np.int64)
+                new = np.ones(env.batch_size, bool)
+            uav = env.vehicle.position.cpu().numpy()[:, None, :2]
+            reach = np.concatenate((np.hypot(boxes[..., 3], boxes[..., 4]), cylinders[..., 4]), 1)
+            centres = np.concatenate((boxes[..., :2], cylinders[..., :2]), 1)
+            known = np.linalg.norm(centres - uav, axis=-1) - reach <= c.visible_radius
+            if c.route_map == "seen":
+                known |= self.known & ~new[:, None]
+            every = round(c.route_every_s / env.cfg.dt)
+            new = new | ((known != self.known).any(1) & (self.route_age >= every))
+            self.route_age += 1
         _, ny, nx = shape
         out = np.empty((ny, nx))
-        for b in np.flatnonzero(envs):
+        for b in np.flatnonzero(new):
+            env_boxes, env_cyl = boxes[b], cylinders[b]
+            if known is not None:
+                self.known[b], self.route_age[b] = known[b], 0
+                env_boxes = np.ascontiguousarray(env_boxes[known[b, :nb]])
+                env_cyl = np.ascontiguousarray(env_cyl[known[b, nb:]])
             for j in range(targets.shape[1]):
-                route.cost_to_go(world.boxes[b], world.n_static_boxes, world.cylinders[b],
-                                 world.n_static_cyl, targets[b, j, 0], targets[b, j, 1],
-                                 c.route_cell, nx, ny, c.route_inflation, c.route_blocked_cost,
-                                 out)
+                route.cost_to_go(env_boxes, len(env_boxes), env_cyl, len(env_cyl),
+                                 targets[b, j, 0], targets[b, j, 1], c.route_cell, nx, ny,
+                                 c.route_inflation, c.route_blocked_cost, out)
                 self.fields[b, j] = out
 
     def act(self, env: NavEnv) -> Tensor:
