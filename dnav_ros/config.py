@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -81,29 +82,39 @@ def overlaid(obj: T, overrides: dict[str, Any], *, where: str = "") -> T:
 
 def interpolated(a: T, b: T, s: float) -> T:
     """The dataclass ``s`` of the way from ``a`` (s = 0) to ``b`` (s = 1): every number that
-    differs goes linearly, each end of a (lo, hi) range on its own (an integer rounds); any
-    other field that differs is an error, since it has no halfway."""
-    def mix(x: Any, y: Any, where: str) -> Any:
+    differs goes linearly, each end of a (lo, hi) range on its own, a field declared an
+    integer rounded half up; any other field that differs is an error, since it has no
+    halfway."""
+    def mix(x: Any, y: Any, integer: bool, where: str) -> Any:
         if x == y:
             return x
         if dataclasses.is_dataclass(x):
+            hints = typing.get_type_hints(type(x))
             return dataclasses.replace(x, **{
-                f.name: mix(getattr(x, f.name), getattr(y, f.name), f"{where}.{f.name}")
-                for f in dataclasses.fields(x)})
+                f.name: mix(getattr(x, f.name), getattr(y, f.name), _integer(hints[f.name]),
+                            f"{where}.{f.name}") for f in dataclasses.fields(x)})
         if isinstance(x, tuple) and isinstance(y, tuple) and len(x) == len(y):
-            return tuple(mix(u, v, where) for u, v in zip(x, y, strict=True))
+            return tuple(mix(u, v, integer, f"{where}[{i}]")
+                         for i, (u, v) in enumerate(zip(x, y, strict=True)))
         numbers = (int, float)
         if (isinstance(x, numbers) and isinstance(y, numbers)
                 and not isinstance(x, bool) and not isinstance(y, bool)):
             value = x + s * (y - x)
-            return round(value) if isinstance(x, int) and isinstance(y, int) else value
+            return math.floor(value + 0.5) if integer else value
         raise ConfigError(f"{where}: no value between {x!r} and {y!r}")
 
     if not 0.0 <= s <= 1.0:
         raise ValueError(f"interpolated: s must be in [0, 1], not {s}")
     if s in (0.0, 1.0):  # the ends themselves, not a rounding of them
         return a if s == 0.0 else b
-    return mix(a, b, type(a).__name__)
+    return mix(a, b, isinstance(a, int) and isinstance(b, int), type(a).__name__)
+
+
+def _integer(hint: Any) -> bool:
+    """Whether a field's type hint is int, or a tuple of ints."""
+    if typing.get_origin(hint) is tuple:
+        return all(arg in (int, Ellipsis) for arg in typing.get_args(hint))
+    return hint is int
 
 
 def load_yaml(cls: type[T], path: str | Path, section: str | None = None) -> T:

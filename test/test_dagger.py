@@ -272,7 +272,8 @@ def test_the_learning_rate_warms_up_over_the_first_fit_steps_and_stays_warm_on_r
     assert rates == pytest.approx([7.5e-4])
 
 
-def test_the_ranges_come_in_over_their_labels_from_the_first_label_flown_with_them(tmp_path):
+def test_the_ranges_come_in_over_their_labels_from_the_first_label_flown_with_them(
+        tmp_path, monkeypatch):
     """dagger_randomise_labels: the episodes' draws go from the scenario's own values to the
     ranges of randomise linearly over that many labels, counted from the first label flown
     with them: a resume that adds them starts there."""
@@ -286,12 +287,19 @@ def test_the_ranges_come_in_over_their_labels_from_the_first_label_flown_with_th
         TrainConfig(stage="imitate", dagger_randomise_labels=100)
     common = dict(stage="imitate", scenario=str(scenario), envs=4, dagger_buffer=200,
                   dagger_batch=8, log_seconds=0.0, dagger_beta_labels=0, compile=False)
+    drawn = []  # the lag ranges the simulator is told to draw new episodes from
+    draw_from = NavEnv.draw_from
+    monkeypatch.setattr(NavEnv, "draw_from", lambda env, cfg: (
+        drawn.append((cfg.vehicle.tau_min, cfg.vehicle.tau_max)), draw_from(env, cfg)))
     run = tmp_path / "run"
     imitate(TrainConfig(timesteps=4, **common), run)  # 16 labels without the ranges
+    assert drawn == []
     imitate(TrainConfig(timesteps=20, randomise=str(ranges), dagger_randomise_labels=32,
                         **common), run, resume=True)
     lines = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
-    assert [x["randomise_scale"] for x in lines[:4]] == [1.0] * 4  # nothing to bring in
-    # Resumed at 16 labels: tick k of the resume draws 4k / 32 of the way, then all of it.
-    assert [x["randomise_scale"] for x in lines[4:]] == pytest.approx(
-        [min(1.0, 4 * k / 32) for k in range(16)], abs=1e-4)
+    # Resumed at 16 labels: tick k of the resume draws 4k / 32 of the way from the scenario's
+    # 0.45 s to 0.2-0.8 s, then all of it (one call per change of the way).
+    ways = [min(1.0, 4 * k / 32) for k in range(16)]
+    assert [x["randomise_scale"] for x in lines[4:]] == pytest.approx(ways, abs=1e-4)
+    assert np.allclose(drawn, [(0.45 - 0.25 * w, 0.45 + 0.35 * w) for w in ways[:9]])
+    assert load_checkpoint(run / "checkpoint.pt")[3]["randomise_scale"] == 1.0

@@ -195,26 +195,38 @@ def test_route_goes_around_a_wall() -> None:
 
 def test_the_route_knows_the_whole_map_or_what_the_vehicle_has_had_in_sight() -> None:
     """route_map "map": the route goes round a wall 13 m ahead from the start; "seen": only
-    once the wall has come within visible_radius, and then for the rest of the episode;
-    "visible": only while it is within it."""
+    once the wall has come within visible_radius, and then for the rest of the episode, even
+    if it was in sight for one tick between two routes; "visible": only while it is."""
     env = hand_built()
-    env.world.boxes[0, 0] = (20.0, 20.0, 3.0, 0.3, 6.0, 3.0, 1.0, 0.0)  # x = 20, y 14..26
-    straight = 35.0 - 6.5
-    routes = {}
-    for kind in ("map", "seen", "visible"):
-        expert = Expert(ExpertConfig(route_map=kind, route_every_s=0.0))
-        at = []
-        for x in (6.5, 14.5, 6.5):  # far, near (the wall's footprint within 5 m), far again
+    wall = (20.0, 20.0, 3.0, 0.3, 6.0, 3.0, 1.0, 0.0)  # x = 20, y 14..26
+
+    def route_at_start(kind: str, every: float, path: list[float]) -> list[float]:
+        """The route's cost-to-go at the start after each plan, the vehicle at x = path[k]."""
+        expert, at = Expert(ExpertConfig(route_map=kind, route_every_s=every)), []
+        env.steps[:] = 0
+        for x in path:
             place(env, (x, 20.0, 1.5), (35.0, 20.0, 1.5))
             expert.plan(env)
             env.steps[:] = 1  # the episode goes on: no new episode's route
             at.append(field_at(expert.fields[0, 0], expert.cfg.route_cell, 6.5, 20.0))
-        routes[kind] = at
-        env.steps[:] = 0
-    detour = routes["map"][0]
-    assert detour > straight + 2.0 and routes["map"] == pytest.approx([detour] * 3)
-    assert routes["seen"] == pytest.approx([straight, detour, detour], rel=0.08)
-    assert routes["visible"] == pytest.approx([straight, detour, straight], rel=0.08)
+        return at
+
+    straight = route_at_start("map", 0.0, [6.5])[0]  # no obstacle yet
+    assert straight == pytest.approx(35.0 - 6.5, rel=0.08)
+    env.world.boxes[0, 0] = wall
+    # Far (13 m), near (the wall's 6 m circle within 5 m of the UAV: in sight), far again.
+    path = [6.5, 14.5, 6.5]
+    detour = route_at_start("map", 0.0, path)
+    assert detour[0] > straight + 2.0 and detour == [detour[0]] * 3
+    assert route_at_start("seen", 0.0, path) == pytest.approx([straight, *detour[1:]], rel=1e-6)
+    assert route_at_start("visible", 0.0, path) == pytest.approx(
+        [straight, detour[0], straight], rel=1e-6)
+    # Routes at most every 0.5 s (10 plans): the wall in sight for one plan in between still
+    # counts for "seen" at the next route; for "visible" it is gone by then.
+    brief = [6.5, 14.5, *[6.5] * 10]
+    assert route_at_start("seen", 0.5, brief)[-2:] == pytest.approx([straight, detour[0]],
+                                                                      rel=1e-6)
+    assert route_at_start("visible", 0.5, brief)[-1] == pytest.approx(straight, rel=1e-6)
     with pytest.raises(ValueError):
         ExpertConfig(route_map="memory")
 

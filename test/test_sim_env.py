@@ -360,18 +360,26 @@ def test_ranges_brought_in_partway_are_what_new_episodes_draw() -> None:
     (s = 0) to the randomised one (s = 1), an integer range rounding; NavEnv.draw_from makes
     the next episodes draw from it and refuses anything the built simulator cannot follow."""
     from dnav_ros.config import ConfigError, interpolated
+    from dnav_ros.sim.config import OdometryErrorConfig
 
     nominal = load_scenario("medium_dynamic")
+    odometry = OdometryErrorConfig(drift_rms=(0.0, 0.3), yaw_rms_deg=(0.0, 0.5), jitter_std=0.005)
     full = dataclasses.replace(
         nominal,
         vehicle=dataclasses.replace(nominal.vehicle, tau_min=0.2, tau_max=0.8,
-                                    max_accel=(2.5, 8.0), command_delay=(0, 3)),
+                                    max_accel=(2.5, 8.0), command_delay=(0, 3),
+                                    odometry=odometry),
         lidar=dataclasses.replace(nominal.lidar, range_noise_std=(0.02, 0.3), dropout=(0.0, 0.4)))
-    assert full.partway(nominal, 0.0) == nominal and full.partway(nominal, 1.0) == full
+    assert full.partway(nominal, 0.0).lidar == nominal.lidar
+    assert full.partway(nominal, 1.0) == full
     half = full.partway(nominal, 0.5)
     assert (half.vehicle.tau_min, half.vehicle.tau_max) == pytest.approx((0.325, 0.625))
     assert half.vehicle.max_accel == pytest.approx((4.25, 7.0))
-    assert half.vehicle.command_delay == (0, 2)  # 1.5 rounds to an integer
+    assert half.vehicle.command_delay == (0, 2)  # 1.5 rounds half up
+    assert half.vehicle.odometry.drift_rms == pytest.approx((0.0, 0.15))
+    assert half.vehicle.odometry.yaw_rms_deg == pytest.approx((0.0, 0.25))
+    # Read on every tick, not drawn per episode: as built, so running episodes keep theirs.
+    assert half.vehicle.odometry.jitter_std == 0.005
     assert half.lidar.range_noise_std == pytest.approx((0.02, 0.16))
     assert half.lidar.dropout == pytest.approx((0.0, 0.2))
     with pytest.raises(ConfigError, match="no value between"):
@@ -388,10 +396,27 @@ def test_ranges_brought_in_partway_are_what_new_episodes_draw() -> None:
         assert int(env.vehicle.delay.max()) <= v.command_delay[1]
         assert lidar.dropout[0] <= dropout.min() <= dropout.max() <= lidar.dropout[1]
     assert env.vehicle.tau.max() - env.vehicle.tau.min() > 0.2  # the half range, not a value
+    assert 0.02 <= env.lidar.noise_std.min() < 0.1 < env.lidar.noise_std.max() <= 0.16
+    assert float(env.vehicle.drift_std.max()) * math.sqrt(3.0) <= 0.15 + 1e-6
+    # Narrowed to none while episodes run: those that drew a delay still fly it.
+    env.draw_from(full)
+    env.reset()
+    delayed = env.vehicle.delay.clone()
+    assert int(delayed.max()) > 0
+    env.step(torch.rand(64, 3))
+    line = env.vehicle.sent.clone()
+    env.draw_from(full.partway(nominal, 0.0))
+    env.step(torch.rand(64, 3))
+    assert torch.equal(env.vehicle.delay, delayed)
+    assert torch.equal(env.vehicle.sent[1:], line[:-1])  # the delay line still moves on
     with pytest.raises(ValueError, match="drawn per episode"):
         env.draw_from(dataclasses.replace(half, world=dataclasses.replace(
             half.world, n_linear=half.world.n_linear + 1)))
-    longer = dataclasses.replace(full, vehicle=dataclasses.replace(full.vehicle,
-                                                                   command_delay=(0, 4)))
-    with pytest.raises(ValueError, match="delay line"):
-        env.draw_from(longer)
+    for wider in (dict(command_delay=(0, 4)),
+                  dict(odometry=dataclasses.replace(odometry, drift_rms=(0.0, 0.4)))):
+        with pytest.raises(ValueError, match="built for"):
+            env.draw_from(dataclasses.replace(full, vehicle=dataclasses.replace(full.vehicle,
+                                                                                **wider)))
+    with pytest.raises(ValueError, match="built for"):
+        env.draw_from(dataclasses.replace(full, lidar=dataclasses.replace(
+            full.lidar, range_noise_std=(0.02, 0.4))))

@@ -48,8 +48,12 @@ class Expert:
         self.speeds = np.asarray(cfg.speeds, np.float64)
         self.previous: np.ndarray | None = None
         self.fields: np.ndarray | None = None  # [B, targets, ny, nx] cost-to-go, per episode
-        # route_map "seen" / "visible": the static obstacles each env's route knows [B, boxes +
-        # cylinders] and the ticks since it was computed [B].
+        # route_map "seen" / "visible", per env over its static boxes then cylinders: their
+        # footprints' centres [B,N,2] and radii [B,N] (the circle round each, as the kernel's
+        # visibility test takes it), those in sight by the route_map's rule [B,N], those the
+        # current route was built from [B,N], and the plans since it was [B].
+        self.footprints: tuple[np.ndarray, np.ndarray] | None = None
+        self.in_sight: np.ndarray | None = None
         self.known: np.ndarray | None = None
         self.route_age: np.ndarray | None = None
         self.free: np.ndarray | None = None  # whether each env's last plan had a free candidate
@@ -135,34 +139,48 @@ class Expert:
             self.fields = np.zeros((env.batch_size, *shape), np.float32)
         nb, nc = world.n_static_boxes, world.n_static_cyl
         boxes, cylinders = world.boxes[:, :nb], world.cylinders[:, :nc]
-        known = None
         if c.route_map != "map":
-            if self.known is None or self.known.shape != (env.batch_size, nb + nc):
-                self.known = np.zeros((env.batch_size, nb + nc), bool)
-                self.route_age = np.zeros(env.batch_size, np.int64)
-                new = np.ones(env.batch_size, bool)
-            uav = env.vehicle.position.cpu().numpy()[:, None, :2]
-            reach = np.concatenate((np.hypot(boxes[..., 3], boxes[..., 4]), cylinders[..., 4]), 1)
-            centres = np.concatenate((boxes[..., :2], cylinders[..., :2]), 1)
-            known = np.linalg.norm(centres - uav, axis=-1) - reach <= c.visible_radius
-            if c.route_map == "seen":
-                known |= self.known & ~new[:, None]
-            every = round(c.route_every_s / env.cfg.dt)
-            new = new | ((known != self.known).any(1) & (self.route_age >= every))
-            self.route_age += 1
+            new = self._in_sight(env, new, boxes, cylinders)
         _, ny, nx = shape
         out = np.empty((ny, nx))
         for b in np.flatnonzero(new):
             env_boxes, env_cyl = boxes[b], cylinders[b]
-            if known is not None:
-                self.known[b], self.route_age[b] = known[b], 0
-                env_boxes = np.ascontiguousarray(env_boxes[known[b, :nb]])
-                env_cyl = np.ascontiguousarray(env_cyl[known[b, nb:]])
+            if c.route_map != "map":
+                self.known[b], self.route_age[b] = self.in_sight[b], 0
+                env_boxes = np.ascontiguousarray(env_boxes[self.known[b, :nb]])
+                env_cyl = np.ascontiguousarray(env_cyl[self.known[b, nb:]])
             for j in range(targets.shape[1]):
                 route.cost_to_go(env_boxes, len(env_boxes), env_cyl, len(env_cyl),
                                  targets[b, j, 0], targets[b, j, 1], c.route_cell, nx, ny,
                                  c.route_inflation, c.route_blocked_cost, out)
                 self.fields[b, j] = out
+
+    def _in_sight(self, env: NavEnv, new: np.ndarray, boxes: np.ndarray,
+                  cylinders: np.ndarray) -> np.ndarray:
+        """Update which static obstacles are in sight for route_map "seen" (had within
+        visible_radius this episode, every tick) or "visible" (within it now); return the
+        envs whose route is due: new episodes, and those whose obstacles in sight changed at
+        least route_every_s after their last route."""
+        b, n = env.batch_size, boxes.shape[1] + cylinders.shape[1]
+        if self.known is None or self.known.shape != (b, n):
+            self.known, self.in_sight = np.zeros((b, n), bool), np.zeros((b, n), bool)
+            self.route_age = np.zeros(b, np.int64)
+            new = np.ones(b, bool)
+        if self.footprints is None or self.footprints[1].shape != (b, n):
+            self.footprints = np.zeros((b, n, 2)), np.zeros((b, n))
+        centres, radii = self.footprints
+        # The static layout is drawn once per episode: its footprints only when one starts.
+        centres[new] = np.concatenate((boxes[new, :, :2], cylinders[new, :, :2]), 1)
+        radii[new] = np.concatenate((np.hypot(boxes[new, :, 3], boxes[new, :, 4]),
+                                     cylinders[new, :, 4]), 1)
+        uav = env.vehicle.position.cpu().numpy()[:, None, :2]
+        now = np.linalg.norm(centres - uav, axis=-1) - radii <= self.cfg.visible_radius
+        if self.cfg.route_map == "seen":
+            now |= self.in_sight & ~new[:, None]
+        self.in_sight = now
+        every = round(self.cfg.route_every_s / env.cfg.dt)
+        self.route_age += 1
+        return new | ((now != self.known).any(1) & (self.route_age > every))
 
     def act(self, env: NavEnv) -> Tensor:
         """The plan as the policy's normalised action [B,3] (goal-aligned frame of the env's

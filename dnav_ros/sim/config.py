@@ -8,9 +8,12 @@ import sys
 from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
+from typing import Any, TypeVar
 
 from dnav_ros.config import interpolated, load_yaml
 from dnav_ros.perception.config import PerceptionConfig
+
+T = TypeVar("T")
 
 
 def span(obj: object, name: str, low: float = 0.0) -> tuple[float, float]:
@@ -214,12 +217,41 @@ class RewardConfig:
     altitude_margin: float = 0.2
 
 
-# The fields each new episode draws from (Vehicle.reset, Lidar.reset), per part of SimConfig:
-# what can change in a built simulator (NavEnv.draw_from).
+# The fields each new episode draws from (Vehicle.reset, Lidar.reset), by their part of
+# SimConfig: what a built simulator may change (NavEnv.draw_from). Read once per episode, they
+# leave the running episodes as they are; the odometry's jitter and time constants, read every
+# tick, are not among them.
 EPISODE_DRAWS = {
-    "vehicle": ("tau_min", "tau_max", "max_accel", "command_delay", "drag", "odometry"),
+    "vehicle": ("tau_min", "tau_max", "max_accel", "command_delay", "drag"),
+    "vehicle.odometry": ("drift_rms", "yaw_rms_deg"),
     "lidar": ("range_noise_std", "dropout"),
 }
+
+
+def episode_draws(cfg: SimConfig) -> dict[str, dict[str, Any]]:
+    """The values of ``cfg``'s EPISODE_DRAWS fields, by part."""
+    return {path: {name: getattr(_part(cfg, path), name) for name in names}
+            for path, names in EPISODE_DRAWS.items()}
+
+
+def _part(cfg: SimConfig, path: str) -> Any:
+    obj: Any = cfg
+    for name in path.split("."):
+        obj = getattr(obj, name)
+    return obj
+
+
+def with_draws(cfg: T, draws: dict[str, dict[str, Any]]) -> T:
+    """``cfg`` with the fields of ``draws`` (as :func:`episode_draws` gives them) replaced."""
+    for path, values in draws.items():
+        cfg = _replaced(cfg, path.split("."), values)
+    return cfg
+
+
+def _replaced(obj: T, path: list[str], values: dict[str, Any]) -> T:
+    if not path:
+        return replace(obj, **values)
+    return replace(obj, **{path[0]: _replaced(getattr(obj, path[0]), path[1:], values)})
 
 
 @dataclass(frozen=True)
@@ -259,10 +291,13 @@ class SimConfig:
         """This configuration with its per-episode draws (EPISODE_DRAWS) ``s`` of the way
         from ``nominal``'s to its own (:func:`~dnav_ros.config.interpolated`): s = 0 draws
         every episode as ``nominal`` does, s = 1 as this one; the rest stays this one's."""
-        return replace(self, **{part: replace(getattr(self, part), **{
-            name: interpolated(getattr(getattr(nominal, part), name),
-                               getattr(getattr(self, part), name), s) for name in names})
-            for part, names in EPISODE_DRAWS.items()})
+        draws = {}
+        for path, values in episode_draws(nominal).items():
+            # The part as drawn at both ends, so interpolated reads each field's declared type.
+            end = _part(self, path)
+            mixed = interpolated(replace(end, **values), end, s)
+            draws[path] = {name: getattr(mixed, name) for name in values}
+        return with_draws(self, draws)
 
     def check_perception(self, pcfg: PerceptionConfig) -> None:
         """Refuse a perception configuration (a model's sidecar) that disagrees with this

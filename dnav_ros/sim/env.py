@@ -13,7 +13,6 @@ next episode) it is perceived from its last scan at the terminal pose, before th
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any, NamedTuple
 
@@ -33,7 +32,7 @@ from dnav_ros.perception import (
 from dnav_ros.perception.frames import reference_yaw
 from dnav_ros.sim import backends as sim_backends
 from dnav_ros.sim import rewards
-from dnav_ros.sim.config import EPISODE_DRAWS, SimConfig
+from dnav_ros.sim.config import EPISODE_DRAWS, SimConfig, episode_draws, with_draws
 from dnav_ros.sim.lidar import Lidar
 from dnav_ros.sim.vehicle import Vehicle
 from dnav_ros.sim.world import World, batch_seed
@@ -144,22 +143,23 @@ class NavEnv:
         self.obs: Observation | None = None
 
     def draw_from(self, cfg: SimConfig) -> None:
-        """New episodes draw their vehicle and sensor (lag, acceleration limit, delay, drag,
-        odometry error, range noise, dropout) from ``cfg``'s ranges from now on; running
-        episodes keep theirs and the worlds stay as built. For ranges brought in over a
-        training run: ``cfg`` may differ from the built one only in those fields and may not
-        delay commands longer than the built delay line holds."""
+        """New episodes draw their vehicle and sensor (EPISODE_DRAWS: lag, acceleration
+        limit, delay, drag, odometry drift, range noise, dropout) from ``cfg``'s ranges from
+        now on; running episodes keep theirs and the worlds stay as built. For ranges brought
+        in over a training run: ``cfg`` may differ from the built configuration only in those
+        fields, and reach no further than it in what the simulator was sized or switched on
+        for (the delay line, the odometry error's processes, the rays' reach for noise)."""
         built = self.built
-        kept = {part: dataclasses.replace(getattr(cfg, part), **{
-                    name: getattr(getattr(built, part), name) for name in names})
-                for part, names in EPISODE_DRAWS.items()}
-        if dataclasses.replace(cfg, **kept) != built:
+        if with_draws(cfg, episode_draws(built)) != built:
             raise ValueError("NavEnv.draw_from: only the ranges drawn per episode may change "
                              f"({EPISODE_DRAWS})")
-        if (cfg.vehicle.command_delay[1] > built.vehicle.command_delay[1]
+        v, b = cfg.vehicle, built.vehicle
+        if (v.command_delay[1] > b.command_delay[1]
+                or v.odometry.drift_rms[1] > b.odometry.drift_rms[1]
+                or v.odometry.yaw_rms_deg[1] > b.odometry.yaw_rms_deg[1]
                 or cfg.lidar.range_noise_std[1] > built.lidar.range_noise_std[1]):
-            raise ValueError("NavEnv.draw_from: a longer delay or more range noise than the "
-                             "simulator was built for (its delay line, its rays' reach)")
+            raise ValueError("NavEnv.draw_from: a longer delay, more odometry error or more "
+                             "range noise than the simulator was built for")
         self.cfg = cfg
         self.vehicle.cfg, self.lidar.cfg = cfg.vehicle, cfg.lidar
 

@@ -81,6 +81,12 @@ class Vehicle:
     ) -> None:
         self.cfg = cfg
         self.ops = implementations.get(backends.choose(device, backend))  # runs the step
+        # Config-wide switches, fixed as built (no cost where unused): a configuration drawn
+        # from later (NavEnv.draw_from) may narrow the ranges, and the episodes running then
+        # go on with the delay and drift they drew.
+        self.delayed = cfg.command_delay[1] > 0
+        self.yawing = cfg.odometry.yaw_rms_deg[1] > 0.0
+        self.drifting = cfg.odometry.active
         self.gen = generator
         b = batch_size
         self.position = torch.zeros(b, 3, device=device)
@@ -153,10 +159,10 @@ class Vehicle:
         backend chosen at construction) flying the command sent ``delay`` ticks ago; then the
         odometry error moves on and a new reading is taken."""
         flown = command
-        if self.cfg.command_delay[1] > 0:  # (config-wide switches: no cost where unused)
+        if self.delayed:
             self.sent = torch.cat((command[None], self.sent[:-1]))
             flown = self.sent.gather(0, self.delay[None, :, None].expand(1, -1, 3))[0]
-        if self.cfg.odometry.yaw_rms_deg[1] > 0.0:
+        if self.yawing:
             yaw_error = self.yaw_drift[1]
             flown, yaw_target = rotate_z(flown, -yaw_error), yaw_target - yaw_error
         (self.position, self.velocity, self.acceleration, self.yaw, self.rotation
@@ -170,7 +176,7 @@ class Vehicle:
         """One dt of each Gauss-Markov pair: the first stage an exact Ornstein-Uhlenbeck step
         of std sqrt(2) s, the second a first-order lag of it (same time constant)."""
         odo = self.cfg.odometry
-        if not odo.active:
+        if not self.drifting:
             return
         for state, std, tau in ((self.drift, self.drift_std[:, None], odo.drift_tau),
                                 (self.yaw_drift, self.yaw_std, odo.yaw_tau)):
@@ -185,7 +191,7 @@ class Vehicle:
         cfg = self.cfg
         rows = slice(None) if ids is None else ids
         position, rotation = self.position[rows], self.rotation[rows]
-        if cfg.odometry.yaw_rms_deg[1] > 0.0:
+        if self.yawing:
             # The odometry frame is yawed by the drift about where the episode started: the
             # displacement since then, the attitude and (Vehicle.step) the commands alike.
             yaw_error, origin = self.yaw_drift[1, rows], self.origin[rows]

@@ -127,7 +127,7 @@ def band_weight(tcfg: TrainConfig, full: float, labels: int) -> float:
     return full * min(1.0, labels / tcfg.dagger_band_labels)
 
 
-def randomise_scale(tcfg: TrainConfig, counters: dict) -> float:
+def randomise_scale(tcfg: TrainConfig, counters: dict[str, float]) -> float:
     """How far the episodes' draws are from the scenario's own values to the ranges of
     ``tcfg.randomise`` (SimConfig.partway): 0 -> 1 over ``dagger_randomise_labels`` from the
     first label flown with them (``counters["randomise_from"]``)."""
@@ -233,7 +233,7 @@ def imitate(
         counters.update(state["counters"])
     envs = tcfg.envs // len(names)
     ranges = randomisation(tcfg)  # recorded as the simulators below read it
-    if ranges:
+    if tcfg.randomise:  # where a ramp of the ranges counts from (kept over resumes)
         counters.setdefault("randomise_from", counters["labels"])
     # Each scenario of a mixture its own simulator and teacher (seeded apart), each rank its own.
     offset = tcfg.seed + counters["step"] + RANK_SEED * ranks.rank
@@ -269,7 +269,8 @@ def imitate(
             return  # every rank holds the same network and optimizer state
         save_checkpoint(run / CHECKPOINT, network, pcfg, ncfg, {
             "step": counters["step"], "labels": counters["labels"], "train": to_dict(tcfg),
-            "randomise": ranges, "init": init_label, **outcomes["all"].summary()})
+            "randomise": ranges, "randomise_scale": parts[0].scale, "init": init_label,
+            **outcomes["all"].summary()})
         with written_atomically(run / OPTIMIZER) as tmp:
             torch.save({"optimizer": optimizer.state_dict(), "counters": counters}, tmp)
 
