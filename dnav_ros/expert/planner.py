@@ -147,8 +147,8 @@ class Expert:
             env_boxes, env_cyl = boxes[b], cylinders[b]
             if c.route_map != "map":
                 self.known[b], self.route_age[b] = self.in_sight[b], 0
-                env_boxes = np.ascontiguousarray(env_boxes[self.known[b, :nb]])
-                env_cyl = np.ascontiguousarray(env_cyl[self.known[b, nb:]])
+                env_boxes = env_boxes[self.known[b, :nb]]  # (a mask's copy is contiguous)
+                env_cyl = env_cyl[self.known[b, nb:]]
             for j in range(targets.shape[1]):
                 route.cost_to_go(env_boxes, len(env_boxes), env_cyl, len(env_cyl),
                                  targets[b, j, 0], targets[b, j, 1], c.route_cell, nx, ny,

@@ -176,8 +176,7 @@ class _Part:
     name: str
     env: NavEnv
     expert: Expert
-    full: SimConfig  # the scenario with the ranges of tcfg.randomise
-    nominal: SimConfig  # without them: where a ramp of them starts
+    nominal: SimConfig  # the scenario without tcfg.randomise's ranges: where a ramp starts
     scale: float = 1.0  # of the ranges, as the simulator draws new episodes now
     obs: Observation | None = None
     by_expert: Tensor | None = None
@@ -238,17 +237,16 @@ def imitate(
     # Each scenario of a mixture its own simulator and teacher (seeded apart), each rank its own.
     offset = tcfg.seed + counters["step"] + RANK_SEED * ranks.rank
     teacher = expert_config(tcfg, pcfg)
-    parts = []
-    for k, name in enumerate(names):
-        full = training_scenario(tcfg, name)
-        parts.append(_Part(name, NavEnv(full, pcfg, envs, offset + 100_003 * k, device="cpu"),
-                           Expert(teacher), full, training_scenario(tcfg, name, randomised=False)))
+    parts = [_Part(name, NavEnv(training_scenario(tcfg, name), pcfg, envs,
+                                offset + 100_003 * k, device="cpu"), Expert(teacher),
+                   training_scenario(tcfg, name, randomised=False))
+             for k, name in enumerate(names)]
 
     def draw_ranges() -> None:
         scale = randomise_scale(tcfg, counters)
         for part in parts:
             if part.scale != scale:
-                part.env.draw_from(part.full.partway(part.nominal, scale))
+                part.env.draw_from(part.env.built.partway(part.nominal, scale))
                 part.scale = scale
 
     buffer = LabelBuffer(pcfg, tcfg.dagger_buffer)
