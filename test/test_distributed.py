@@ -140,22 +140,25 @@ def test_a_rank_that_dies_or_is_stopped_ends_every_rank(tmp_path, how):
         started = time.monotonic()
         out, _ = procs[0].communicate(timeout=60.0)
         took = time.monotonic() - started
-        procs[1].communicate(timeout=60.0)
+        other, _ = procs[1].communicate(timeout=60.0)
     finally:
         for proc in procs:
             proc.kill()
             proc.wait()
     out = "".join(lines) + out
-    assert took < 30.0, out[-3000:]  # bounded, far below the collectives' 300 s timeout
+    # Both ranks' last words, so that a failure says what the other one did.
+    both = f"rank 0 ({procs[0].returncode}):\n{out[-3000:]}\nrank 1 ({procs[1].returncode}):\n" \
+           f"{other[-3000:]}"
+    assert took < 30.0, both  # bounded, far below the collectives' 300 s timeout
     from dnav_ros.policy.export import checkpoint_extra
 
     assert checkpoint_extra(run / "checkpoint.pt")["step"] >= 3
     if how == "killed":
-        assert procs[0].returncode == 1, out[-3000:]
-        assert "rank 0 of 2: the ranks lost each other" in out, out[-3000:]
+        assert procs[0].returncode == 1, both
+        assert "rank 0 of 2: the ranks lost each other" in out, both
     else:
-        assert procs[0].returncode == 0 and procs[1].returncode == 0, out[-3000:]
-        assert "stopped (a signal on another rank)" in out, out[-3000:]
+        assert procs[0].returncode == 0 and procs[1].returncode == 0, both
+        assert "stopped (a signal on another rank)" in out, both
 
 
 def test_the_benchmark_refuses_to_train_under_torchrun():
