@@ -4,12 +4,17 @@ cloud frames and extrinsics, odometry estimation, the model/parameter check."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from ros_helpers import one_torch_thread, untrained_model  # noqa: F401 (autouse)
+from ros_helpers import REPO, one_torch_thread, untrained_model  # noqa: F401 (autouse)
 
 from dnav_ros.navigator import NavigatorConfig, NavigatorCore
 from dnav_ros.perception import ScanHistory, euler_to_matrix, observe
@@ -290,6 +295,24 @@ def test_warm_up_touches_no_navigation_state(policy):
     core.set_targets(np.array([[5.0, 0.0, 1.0]]), "")
     core.on_odom(0.0, 0.0, "camera_init", np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3))
     assert core.tick(0.01).state == "no_cloud"
+
+
+def test_after_the_warm_up_a_flight_meets_no_kernel_it_has_not_got_ready():
+    """The shipped model's core in a fresh process: after warm_up, a flight through waypoints,
+    every cloud frame, the shield's wall and mover, an odometry gap and a clock jump needs no
+    numba kernel the warm-up did not compile or load (one compiled in flight stalls that tick
+    for a second or more on this machine, and a stop request waiting behind it)."""
+    probe = subprocess.run([sys.executable, str(Path(__file__).with_name("warm_up_probe.py"))],
+                           capture_output=True, text=True, timeout=300, cwd=REPO,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert probe.returncode == 0, probe.stderr[-3000:]
+    flight = json.loads(probe.stdout.splitlines()[-1])
+    # The flight went where it was meant to: through the waypoints to the goal, the shield
+    # slowing it and seeing the face move.
+    assert flight["kernels"] > 20 and flight["active"] == 2, flight
+    assert {"navigating", "goal_reached"} <= set(flight["states"]), flight
+    assert flight["interventions"] > 0 and flight["moving"] > 0, flight
+    assert flight["late"] == [], flight
 
 
 def test_a_body_frame_twist_is_rotated_into_the_world(policy):

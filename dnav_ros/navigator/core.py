@@ -140,27 +140,25 @@ class NavigatorCore:
         self.push_ms = 0.0
 
     def warm_up(self, ticks: int = 3) -> float:
-        """Run perception, policy and shield on a synthetic scan with a throwaway history, so
-        that the first real tick does not pay for compiling the numba kernels (seconds on first use,
-        cached on disk after that) or TorchScript's first optimisation passes. Returns the
-        seconds it took."""
+        """Fly a throwaway core (this one's configuration, policy and shield) through a few
+        ticks of a synthetic scene by the calls the node makes -- odometry, a cloud, a waypoint
+        and a goal, :meth:`tick` -- so that the first real ticks do not pay for compiling the
+        numba kernels on their path (seconds each on first use, cached on disk after that) or
+        for TorchScript's first optimisation passes. Through the same calls, not a list of
+        kernels: a kernel missing from such a list compiles in flight, stalling that tick and
+        a stop request with it. Returns the seconds it took."""
         start = time.perf_counter()
-        history = ScanHistory(self.pcfg, backend=self.backend)
-        ring = torch.linspace(0.0, 2.0 * math.pi, 512)
-        scan = torch.stack((3 * torch.cos(ring), 3 * torch.sin(ring), 0.5 * torch.sin(5 * ring)), 1)
-        zero = torch.zeros(1, 3)
-        with torch.inference_mode():
-            for _ in range(ticks):
-                history.push(scan[None], None, torch.eye(3)[None], zero)
-                obs = observe(self.pcfg, history, zero, zero, zero, torch.tensor([[10.0, 0, 0]]),
-                              torch.tensor([True]))
-                self.policy.act(obs)
-            if self.shield is not None:  # as tick runs it: the memory's kernels too
-                memory = ScanMemory(self.shield)
-                for stamp in (0.0, 0.1):
-                    memory.remember_newest(history, 0, stamp)
-                shield_history(np.array([1.0, 0.0, 0.0]), np.zeros(3), history, 0, zero[0],
-                               1, memory, self.shield, dt=0.1)
+        scratch = NavigatorCore(self.cfg, self.policy)
+        ring = np.linspace(0.0, 2.0 * math.pi, 512)
+        scan = np.stack((3 * np.cos(ring), 3 * np.sin(ring), 0.5 * np.sin(5 * ring)), 1)
+        # A waypoint where the UAV is: the first tick switches to the goal (way-goal advance).
+        scratch.set_targets(np.array([[0.0, 0.0, 1.0], [10.0, 0.0, 1.0]]), "")
+        for i in range(ticks):
+            stamp = 0.1 * i
+            scratch.on_odom(stamp, stamp, "odom", np.array([0.0, 0.0, 1.0]),
+                            np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
+            scratch.on_cloud(stamp, stamp, self.cfg.lidar_frame, scan.astype(np.float32))
+            scratch.tick(stamp)
         return time.perf_counter() - start
 
     # ------------------------------------------------------------------------------ inputs
