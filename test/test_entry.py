@@ -1,11 +1,15 @@
 """run_node: Ctrl-C racing the executor is a clean exit; a real rcl error is not; spin stops on
-a shutdown that nothing else wakes it for."""
+a shutdown that nothing else wakes it for; SIGTERM stops a node that is still starting."""
 
 from __future__ import annotations
 
 import contextlib
+import os
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -91,3 +95,40 @@ def test_a_ctrl_c_landing_in_the_clean_up_is_still_a_clean_exit() -> None:
 
     run_node("entry_probe", factory, [], spin=lambda node: rclpy.shutdown())
     assert nodes[0].interrupted and not rclpy.ok()
+
+
+# A node whose start-up stays busy in Python for a minute, as numba's compiler keeps the
+# navigator's warm-up on a cold cache.
+SLOW_START = """
+import time
+from rclpy.node import Node
+from dnav_ros.nodes.entry import node_main
+
+def factory():
+    node = Node("slow_start_probe")
+    print("starting", flush=True)
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        sum(range(1000))
+    return node
+
+node_main("slow_start_probe", factory, [])
+"""
+
+
+def test_sigterm_stops_a_node_that_is_still_starting() -> None:
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_START], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=repo,
+                            env={**os.environ, "PYTHONPATH": str(repo)})
+    try:
+        assert proc.stdout.readline().strip() == "starting"
+        time.sleep(0.5)
+        started = time.monotonic()
+        proc.terminate()
+        proc.wait(10.0)
+        took = time.monotonic() - started
+    finally:
+        proc.kill()
+        out = proc.communicate()[0]
+    assert proc.returncode == 0 and took < 2.0, (proc.returncode, took, out[-2000:])

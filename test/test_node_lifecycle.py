@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import time
+from pathlib import Path
 
 from geometry_msgs.msg import TwistStamped
 from ros_helpers import REPO, RosHarness, dnav_process, own_domain, stop_process
@@ -25,24 +26,28 @@ PLAY_REMAP = ["/cloud:=/livox/lidar", "/odom:=/Odometry"]
 NODE_REMAP = ["-r", "cloud:=/livox/lidar", "-r", "odom:=/Odometry"]
 
 
-def start_navigator(index: int) -> subprocess.Popen:
-    return dnav_process(
-        ["run", "navigator", "--ros-args", "-p", "use_sim_time:=true", *NODE_REMAP,
-         "-r", f"__node:=navigator_{index}", "-r", f"cmd_vel:=/cmd_vel_{index}"],
-        DOMAIN, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+def start_navigator(index: int, log: Path) -> subprocess.Popen:
+    # stderr to a file, not a pipe: a pipe nobody reads during the replay fills up and blocks
+    # the node in its next log line, and the stacks a hung node prints (SIGUSR1) would be lost.
+    with log.open("wb") as stderr:
+        return dnav_process(
+            ["run", "navigator", "--ros-args", "-p", "use_sim_time:=true", *NODE_REMAP,
+             "-r", f"__node:=navigator_{index}", "-r", f"cmd_vel:=/cmd_vel_{index}"],
+            DOMAIN, stdout=subprocess.DEVNULL, stderr=stderr)
 
 
-def test_replayed_navigators_stop_within_two_seconds_every_time() -> None:
+def test_replayed_navigators_stop_within_two_seconds_every_time(tmp_path: Path) -> None:
     exits: list[float] = []
     with RosHarness(domain_id=DOMAIN) as ros:
         node = ros.node("lifecycle_probe")
         commands: dict[int, list[TwistStamped]] = {i: [] for i in range(AT_ONCE)}
         subs = [node.create_subscription(TwistStamped, f"/cmd_vel_{i}", commands[i].append, 10)
                 for i in range(AT_ONCE)]
-        for _ in range(ROUNDS):
+        for round_ in range(ROUNDS):
+            logs = [tmp_path / f"navigator_{round_}_{i}.log" for i in range(AT_ONCE)]
             navs: list[subprocess.Popen] = []
             try:
-                navs.extend(start_navigator(i) for i in range(AT_ONCE))
+                navs.extend(start_navigator(i, log) for i, log in enumerate(logs))
                 assert ros.spin_until(lambda: all(s.get_publisher_count() > 0 for s in subs),
                                       90.0), "a navigator did not come up"
                 for received in commands.values():
@@ -60,16 +65,19 @@ def test_replayed_navigators_stop_within_two_seconds_every_time() -> None:
                 started = time.monotonic()
                 for nav in navs:
                     nav.terminate()
-                for nav in navs:
+                for nav, log in zip(navs, logs, strict=True):
                     try:
                         nav.wait(max(0.0, started + EXIT_S - time.monotonic()))
                     except subprocess.TimeoutExpired:
-                        raise AssertionError(f"a navigator still ran {EXIT_S} s after SIGTERM"
+                        raise AssertionError(f"{log.stem} still ran {EXIT_S} s after SIGTERM"
                                              ) from None
                     exits.append(time.monotonic() - started)
-                    assert nav.returncode == 0, nav.stderr.read().decode()
+                    assert nav.returncode == 0, log.read_text()
             finally:
-                for nav in navs:
+                for nav, log in zip(navs, logs, strict=False):
                     if nav.poll() is None:
-                        stop_process(nav)
+                        try:
+                            stop_process(nav)
+                        finally:  # its log, with the stacks it printed if it hung
+                            print(f"--- {log.name}\n{log.read_text()[-6000:]}")
     assert len(exits) == ROUNDS * AT_ONCE and max(exits) < EXIT_S

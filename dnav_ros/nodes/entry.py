@@ -58,6 +58,12 @@ def run_node(
     # `kill -USR1 <pid>` prints every thread's Python stack to stderr: where a node that does
     # not stop, or stops responding, is stuck.
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # SIGTERM as Ctrl-C. rclpy shuts the context down on either, and passes the signal on to
+    # the Python handler it finds installed: only SIGINT has one by default, which raises in
+    # this thread. Without one for SIGTERM, a node asked to stop while it is still starting
+    # (the navigator's warm-up compiles for half a minute on a cold cache) stops only once
+    # start-up is over, long after a supervisor has given up on it.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     rclpy.init(args=args)
     node = None
     try:

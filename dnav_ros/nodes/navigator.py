@@ -46,6 +46,21 @@ class NavigatorNode(Node):
         policy = load_policy(self.cfg.model)
         self.core = NavigatorCore(self.cfg, policy)  # raises ModelMismatchError on a mismatch
         self.schedule = TickSchedule(self.cfg)
+        self.get_logger().info(
+            f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
+        )
+        if self.core.speed_limit < policy.perception.max_speed:
+            self.get_logger().info(
+                f"speed capped at {self.core.speed_limit} m/s (speed_cap), below the model's "
+                f"v_max of {policy.perception.max_speed} m/s")
+        if self.core.shield is None:
+            self.get_logger().info("shield off: the policy's commands are published unfiltered")
+        else:
+            self.get_logger().info(f"shield on: {self.core.shield}")
+        # Before any endpoint exists: a node that others can see (a player waiting for its
+        # subscribers, a launch file for its topics) is one that can fly; the warm-up can take
+        # half a minute when numba's cache is cold.
+        self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
         self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
         self.depth_pub = self.create_publisher(Image, "~/depth", 1)
@@ -65,18 +80,6 @@ class NavigatorNode(Node):
         self.cloud_to_cmd_ms: float | None = None  # that callback -> its cmd_vel published
         self.ticks = 0
         self.shield_log = (self._now(), 0, 0)  # when the shield's counter was last logged
-        self.get_logger().info(
-            f"navigator: model {policy.path} (perception {policy.perception}), {self.cfg}"
-        )
-        if self.core.speed_limit < policy.perception.max_speed:
-            self.get_logger().info(
-                f"speed capped at {self.core.speed_limit} m/s (speed_cap), below the model's "
-                f"v_max of {policy.perception.max_speed} m/s")
-        if self.core.shield is None:
-            self.get_logger().info("shield off: the policy's commands are published unfiltered")
-        else:
-            self.get_logger().info(f"shield on: {self.core.shield}")
-        self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
         # What start-up allocated (torch, numba, rclpy, the model: ~265k objects) stays for the
         # node's life: out of the collector's reach, a full collection during a tick takes
         # ~0.01 ms instead of 120-180 ms (measured on this 2-core machine).
