@@ -114,6 +114,10 @@ def exit_process(status: int) -> NoReturn:
     the stdio and logging buffers are left to flush: Python's, and the C library's that rcutils
     writes the console log through (``os._exit`` skips ``exit()``'s flush).
     """
+    # Stopping already: a second Ctrl-C or SIGTERM (a supervisor escalating) must not raise
+    # in the middle of the flush below.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         if stream is not None:  # None: started without that file descriptor
