@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import datetime
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -88,18 +87,8 @@ def init(device: str | None = None, timeout_s: float = 300.0) -> Ranks:
     backend = "nccl" if cuda else "gloo"
     if cuda:
         torch.cuda.set_device(ranks.local_rank)
-    # The threads the group starts (gloo's I/O loop and workers, the store's) inherit this
-    # thread's signal mask: with SIGINT and SIGTERM blocked while they start, a stop signal is
-    # only ever taken by the main thread, where the trainer's handler turns it into a stop at
-    # the next step. Taken by one of them instead, it interrupts a call of theirs that does not
-    # expect it, and the rank can abort on its way out.
-    stops = {signal.SIGINT, signal.SIGTERM}
-    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
-    try:
-        dist.init_process_group(backend, rank=ranks.rank, world_size=ranks.world_size,
-                                timeout=datetime.timedelta(seconds=timeout_s))
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+    dist.init_process_group(backend, rank=ranks.rank, world_size=ranks.world_size,
+                            timeout=datetime.timedelta(seconds=timeout_s))
     from skrl import config as skrl_config
 
     # skrl exposes these read-only; they are what its own set-up would have stored.
