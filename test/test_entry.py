@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import subprocess
 import sys
 import threading
@@ -122,7 +123,8 @@ def test_sigterm_stops_a_node_that_is_still_starting() -> None:
                             stderr=subprocess.STDOUT, text=True, cwd=repo,
                             env={**os.environ, "PYTHONPATH": str(repo)})
     try:
-        assert proc.stdout.readline().strip() == "starting"
+        ready, _, _ = select.select([proc.stdout], [], [], 60.0)
+        assert ready and proc.stdout.readline().strip() == "starting"
         time.sleep(0.5)
         started = time.monotonic()
         proc.terminate()

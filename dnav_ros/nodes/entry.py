@@ -64,7 +64,7 @@ def run_node(
     # (the navigator's warm-up compiles for half a minute on a cold cache) stops only once
     # start-up is over, long after a supervisor has given up on it.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    rclpy.init(args=args)
+    rclpy.init(args=args)  # its own errors (bad arguments) are not a stop: outside the try
     node = None
     try:
         try:
@@ -89,7 +89,12 @@ def run_node(
             if node is not None:
                 node.destroy_node()
         with contextlib.suppress(KeyboardInterrupt):
-            rclpy.try_shutdown()
+            try:
+                rclpy.try_shutdown()
+            except _rclpy.RCLError:
+                # rclpy's signal thread shutting the context down at the same moment.
+                if rclpy.ok():
+                    raise
 
 
 def node_main(
@@ -99,7 +104,9 @@ def node_main(
     spin: Callable[[Node], None] = spin,
 ) -> NoReturn:
     """A console entry point's whole life: :func:`run_node`, then :func:`exit_process`."""
-    run_node(name, factory, args, spin)
+    # A stop signal can also land between run_node's clean-up steps or just after them.
+    with contextlib.suppress(KeyboardInterrupt):
+        run_node(name, factory, args, spin)
     exit_process(0)
 
 

@@ -36,7 +36,6 @@ class MavlinkBridgeNode(Node):
         super().__init__("mavlink_bridge", **kwargs)
         self.cfg = declare_config(self, BridgeConfig)
         self.link = MavlinkLink(self.cfg, on_event=lambda text: self.get_logger().info(text))
-        self.link.start()
         self.create_subscription(TwistStamped, "cmd_vel", self._on_cmd_vel, 10)
         self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
         # std_msgs/String carrying JSON rather than diagnostic_msgs/DiagnosticArray: the state is
@@ -45,6 +44,9 @@ class MavlinkBridgeNode(Node):
         self._state_pub = self.create_publisher(String, "~/state", 10)
         self.create_service(Trigger, "~/engage", self._on_engage)
         self.create_timer(STATE_PERIOD_S, self._publish_state)
+        # Last: a stop (or an error) earlier in start-up leaves no link running without the
+        # node whose destroy_node stops it.
+        self.link.start()
         self.get_logger().info(f"mavlink_bridge on {self.cfg.connection}: {self.cfg}")
 
     def _on_cmd_vel(self, msg: TwistStamped) -> None:

@@ -57,9 +57,13 @@ class NavigatorNode(Node):
             self.get_logger().info("shield off: the policy's commands are published unfiltered")
         else:
             self.get_logger().info(f"shield on: {self.core.shield}")
-        # Before any endpoint exists: a node that others can see (a player waiting for its
-        # subscribers, a launch file for its topics) is one that can fly; the warm-up can take
-        # half a minute when numba's cache is cold.
+        # The goal and the waypoints are often sent once: their subscriptions come first, so
+        # that one sent during the warm-up waits in its queue. The sensor topics and cmd_vel
+        # come after it, so that a node others can see flying (a player waiting for the cloud's
+        # subscribers, a bridge for cmd_vel) is one that can fly: the warm-up can take half a
+        # minute when numba's cache is cold.
+        self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
+        self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
         self.get_logger().info(f"perception and policy ready in {self.core.warm_up():.1f} s")
         self.cmd_pub = self.create_publisher(TwistStamped, "cmd_vel", 10)
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
@@ -72,8 +76,6 @@ class NavigatorNode(Node):
         # made every lock-step tick fly on the previous scan.)
         self.create_subscription(PointCloud2, "cloud", self._on_cloud, qos_profile_sensor_data)
         self.create_subscription(Odometry, "odom", self._on_odom, qos_profile_sensor_data)
-        self.create_subscription(PoseStamped, "goal", self._on_goal, 10)
-        self.create_subscription(Path, "waypoints", self._on_waypoints, 10)
         self.timer = self.create_timer(self.schedule.check_period, self._on_timer)
         self.decode_ms = 0.0
         self.cloud_in: float | None = None  # perf_counter at the last cloud callback's entry

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -324,14 +325,22 @@ class SimBridgeNode(Node):
         self.episode_pub.publish(String(data=json.dumps(record)))
         self.get_logger().info(f"episode: {json.dumps(record)}")
         if self.cfg.trajectory_out:
-            np.savez(self.cfg.trajectory_out, trajectory=np.asarray(self.trajectory),
-                     start=world[4], goal=world[5],
-                     boxes=world[0], cylinders=world[1], spheres=world[2], capsules=world[3],
-                     size=np.asarray(env.cfg.world.size), record=json.dumps(record),
-                     # Rows of the moving obstacles (linear movers, rotating bars).
-                     moving_boxes=np.arange(env.world.lin_boxes.start, env.world.rot_boxes.stop),
-                     moving_cylinders=np.arange(env.world.lin_cyl.start,
-                                                env.world.cylinders.shape[1]))
+            # Written beside and renamed over: a stop signal (which raises here) or a crash
+            # mid-write leaves the previous episode's file whole, never a torn one.
+            out = self.cfg.trajectory_out
+            partial = os.path.join(os.path.dirname(out), f".{os.path.basename(out)}.partial")
+            with open(partial, "wb") as file:
+                np.savez(file, trajectory=np.asarray(self.trajectory),
+                         start=world[4], goal=world[5],
+                         boxes=world[0], cylinders=world[1], spheres=world[2],
+                         capsules=world[3], size=np.asarray(env.cfg.world.size),
+                         record=json.dumps(record),
+                         # Rows of the moving obstacles (linear movers, rotating bars).
+                         moving_boxes=np.arange(env.world.lin_boxes.start,
+                                                env.world.rot_boxes.stop),
+                         moving_cylinders=np.arange(env.world.lin_cyl.start,
+                                                    env.world.cylinders.shape[1]))
+            os.replace(partial, out)
         self.episode += 1
         if self.cfg.episodes and self.episode >= self.cfg.episodes:
             self.done = True
