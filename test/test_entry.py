@@ -10,13 +10,13 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from ros_helpers import REPO
 
 from dnav_ros.nodes.entry import WAKE_PERIOD, run_node, spin
 
@@ -118,10 +118,9 @@ node_main("slow_start_probe", factory, [])
 
 
 def test_sigterm_stops_a_node_that_is_still_starting() -> None:
-    repo = Path(__file__).resolve().parents[1]
     proc = subprocess.Popen([sys.executable, "-c", SLOW_START], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=repo,
-                            env={**os.environ, "PYTHONPATH": str(repo)})
+                            stderr=subprocess.STDOUT, text=True, cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
     try:
         ready, _, _ = select.select([proc.stdout], [], [], 60.0)
         assert ready and proc.stdout.readline().strip() == "starting"

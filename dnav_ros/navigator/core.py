@@ -150,14 +150,15 @@ class NavigatorCore:
         start = time.perf_counter()
         scratch = NavigatorCore(self.cfg, self.policy)
         ring = np.linspace(0.0, 2.0 * math.pi, 512)
-        scan = np.stack((3 * np.cos(ring), 3 * np.sin(ring), 0.5 * np.sin(5 * ring)), 1)
+        scan = np.stack((3 * np.cos(ring), 3 * np.sin(ring), 0.5 * np.sin(5 * ring)),
+                        1).astype(np.float32)
         # A waypoint where the UAV is: the first tick switches to the goal (way-goal advance).
         scratch.set_targets(np.array([[0.0, 0.0, 1.0], [10.0, 0.0, 1.0]]), "")
         for i in range(ticks):
             stamp = 0.1 * i
             scratch.on_odom(stamp, stamp, "odom", np.array([0.0, 0.0, 1.0]),
                             np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3))
-            scratch.on_cloud(stamp, stamp, self.cfg.lidar_frame, scan.astype(np.float32))
+            scratch.on_cloud(stamp, stamp, self.cfg.lidar_frame, scan)
             scratch.tick(stamp)
         return time.perf_counter() - start
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
+import pathlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,6 +39,7 @@ from dnav_ros.nodes.msgs import odometry, seconds_stamp, stamp_seconds
 from dnav_ros.nodes.params import declare_config
 from dnav_ros.nodes.pointcloud import LAYOUTS, make_cloud
 from dnav_ros.perception import velocity_to_action
+from dnav_ros.policy.export import written_atomically
 
 RESEND_AFTER = 1.0  # s (wall) of lock-step silence before the tick's odometry is sent again
 # s of simulated time inserted between episodes: longer than any navigator's stale_timeout, so
@@ -325,11 +326,9 @@ class SimBridgeNode(Node):
         self.episode_pub.publish(String(data=json.dumps(record)))
         self.get_logger().info(f"episode: {json.dumps(record)}")
         if self.cfg.trajectory_out:
-            # Written beside and renamed over: a stop signal (which raises here) or a crash
-            # mid-write leaves the previous episode's file whole, never a torn one.
-            out = self.cfg.trajectory_out
-            partial = os.path.join(os.path.dirname(out), f".{os.path.basename(out)}.partial")
-            with open(partial, "wb") as file:
+            # A stop signal raises here: the previous episode's file stays whole, never torn.
+            with written_atomically(pathlib.Path(self.cfg.trajectory_out)) as tmp, \
+                    tmp.open("wb") as file:
                 np.savez(file, trajectory=np.asarray(self.trajectory),
                          start=world[4], goal=world[5],
                          boxes=world[0], cylinders=world[1], spheres=world[2],
@@ -340,7 +339,6 @@ class SimBridgeNode(Node):
                                                 env.world.rot_boxes.stop),
                          moving_cylinders=np.arange(env.world.lin_cyl.start,
                                                     env.world.cylinders.shape[1]))
-            os.replace(partial, out)
         self.episode += 1
         if self.cfg.episodes and self.episode >= self.cfg.episodes:
             self.done = True
